@@ -1,0 +1,1 @@
+"""headneck controller_src."""

@@ -1,0 +1,134 @@
+"""Build every headneck FMU from its source with pythonfmu (``headneck build``).
+
+Each slave script imports its shared modules from the repo packages
+(``from plant_src import physics``).  At build time those modules are copied
+into a package whose name is unique to the FMU *and* to the content of the
+build (``_hn_neckplant_3f2a9c1b``), and the script's imports are rewritten to
+it.  All pythonfmu FMUs in one process share one ``sys.modules``; with unique
+names an FMU can never run another FMU's (or another build's) copy.
+"""
+from dataclasses import dataclass
+import hashlib
+import json
+from pathlib import Path
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import pythonfmu
+
+ROOT = Path(__file__).resolve().parent.parent
+FMU_DIR = ROOT / "fmus"
+_IMPORT = re.compile(r"^from (plant_src|controller_src)(?:\.(\w+))? import (.+)$", re.M)
+
+
+@dataclass(frozen=True)
+class FmuSource:
+    """An FMU and the slave script it is built from (relative to the repo root)."""
+
+    name: str
+    script: str
+
+
+FMUS = (
+    FmuSource("NeckPlant", "plant_src/neck_plant.py"),
+    FmuSource("DelayLine", "controller_src/delay_line.py"),
+    FmuSource("NeckObserver", "controller_src/neck_observer.py"),
+    FmuSource("SMCController", "controller_src/smc_controller.py"),
+    FmuSource("Stimuli", "controller_src/stimuli_source.py"),
+)
+
+
+def _shared_modules(text):
+    """Repo modules a source imports, as paths relative to ROOT."""
+    mods = []
+    for pkg, sub, names in _IMPORT.findall(text):
+        if sub:
+            mods.append(f"{pkg}/{sub}.py")
+        else:
+            mods.extend(f"{pkg}/{n.strip()}.py" for n in names.split(","))
+    return mods
+
+
+def bundle_of(src):
+    """The script and every repo module it needs (transitively), in a stable order."""
+    todo, seen = [src.script], []
+    while todo:
+        path = todo.pop(0)
+        if path in seen:
+            continue
+        seen.append(path)
+        todo.extend(_shared_modules((ROOT / path).read_text()))
+    return seen
+
+
+def _digest(files, extra=b""):
+    h = hashlib.sha256(extra)
+    for f in files:
+        h.update(f.encode())
+        h.update((ROOT / f).read_bytes())
+    h.update(pythonfmu.__version__.encode())
+    return h.hexdigest()
+
+
+def _rewrite(text, package):
+    return _IMPORT.sub(lambda m: (f"from {package}.{m.group(2)} import {m.group(3)}" if m.group(2)
+                                  else f"from {package} import {m.group(3)}"), text)
+
+
+def build_one(src, dest=FMU_DIR, resources=(), force=False, log=print):
+    """Build one FMU into ``dest``; skip it when its sources did not change.
+
+    ``resources`` are extra files (e.g. a stimuli CSV) put beside the script in
+    the FMU's resources.  Returns the path of the .fmu.
+    """
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    files = bundle_of(src)
+    extra = b"".join(Path(r).read_bytes() for r in resources)
+    digest = _digest(files, extra)
+    package = f"_hn_{src.name.lower()}_{digest[:8]}"
+    fmu = dest / f"{src.name}.fmu"
+    stamp = dest / f".{src.name}.build.json"
+    if not force and fmu.exists() and stamp.exists() and json.loads(stamp.read_text()).get("digest") == digest:
+        log(f"up to date  {fmu}")
+        return fmu
+    with tempfile.TemporaryDirectory(prefix="headneck_build_") as tmp:
+        tmp = Path(tmp)
+        pkg_dir = tmp / package
+        pkg_dir.mkdir()
+        (pkg_dir / "__init__.py").write_text(f'"""Modules bundled into {src.name} (build {digest[:8]})."""\n')
+        for f in files[1:]:
+            (pkg_dir / Path(f).name).write_text(_rewrite((ROOT / f).read_text(), package))
+        script = tmp / Path(src.script).name
+        script.write_text(_rewrite((ROOT / src.script).read_text(), package))
+        for r in resources:
+            shutil.copy2(r, tmp / Path(r).name)
+        project = [str(pkg_dir)] + [str(tmp / Path(r).name) for r in resources]
+        # pythonfmu imports the script by its stem; a fresh interpreter per build
+        # keeps one build's modules out of the next one.
+        code = ("import sys; from pythonfmu.builder import FmuBuilder; "
+                "FmuBuilder.build_FMU(sys.argv[1], dest=sys.argv[2], project_files=sys.argv[3:], "
+                "canGetAndSetFMUstate=True, canSerializeFMUstate=True)")
+        out = subprocess.run([sys.executable, "-c", code, str(script), str(fmu)] + project,
+                             capture_output=True, text=True, cwd=tmp)
+        if out.returncode != 0:
+            raise RuntimeError(f"pythonfmu failed to build {src.name} from {src.script}:\n{out.stderr}")
+    stamp.write_text(json.dumps({"digest": digest, "package": package, "files": files}))
+    log(f"built       {fmu}  (bundles {', '.join(files[1:])} as {package})")
+    return fmu
+
+
+def build_all(dest=FMU_DIR, force=False, log=print):
+    """Build every FMU of the project; returns their paths."""
+    return [build_one(src, dest, force=force, log=log) for src in FMUS]
+
+
+def find(name):
+    """The FmuSource called ``name``."""
+    for src in FMUS:
+        if src.name == name:
+            return src
+    raise KeyError(f"no FMU called {name!r}; known: {[s.name for s in FMUS]}")

@@ -1,0 +1,1 @@
+"""headneck plant_src."""

@@ -1,0 +1,165 @@
+"""FMI variable declarations with units, shared by every headneck FMU.
+
+pythonfmu 0.7 has no unit field, no ``initial`` default that validates, and
+no unit definitions.  Each slave lists its interface once as a tuple of
+:class:`Var`; :func:`declare` registers it with pythonfmu and
+:func:`annotate` adds units and ``UnitDefinitions`` to the model description
+pythonfmu generates (called from the slave's ``to_xml`` at build time).
+
+Standard library only: this module is bundled into every FMU.
+"""
+from dataclasses import dataclass
+import math
+
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+from pythonfmu.variables import Integer, Real, String
+
+# SI base-unit exponents of every unit the FMUs use (FMI 2.0 BaseUnit attributes).
+UNITS = {
+    "1": {},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "1/s2": {"s": -2},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "kg": {"kg": 1},
+    "kg.m": {"kg": 1, "m": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m/rad2": {"kg": 1, "m": 2, "s": -2, "rad": -2},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "rad/s3": {"rad": 1, "s": -3},
+}
+
+_CAUSALITY = {
+    "input": Fmi2Causality.input,
+    "output": Fmi2Causality.output,
+    "parameter": Fmi2Causality.parameter,
+}
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI variable: name, causality, unit, start value, description.
+
+    ``kind`` is ``Real`` (default), ``Integer`` or ``String``; ``choices`` lists
+    the allowed values of a String parameter.
+    """
+
+    name: str
+    causality: str
+    unit: str
+    start: object
+    description: str
+    kind: str = "Real"
+    choices: tuple = ()
+
+
+def declare(slave, interface):
+    """Set every variable's start value on ``slave`` and register it with pythonfmu."""
+    for v in interface:
+        if v.causality not in _CAUSALITY:
+            raise ValueError(f"{v.name}: causality {v.causality!r} not in {sorted(_CAUSALITY)}")
+        if v.kind == "Real" and v.unit not in UNITS:
+            raise ValueError(f"{v.name}: unit {v.unit!r} has no definition in UNITS")
+        setattr(slave, v.name, v.start)
+        causality = _CAUSALITY[v.causality]
+        kwargs = {"causality": causality, "description": v.description}
+        if v.causality == "input":
+            kwargs["variability"] = (Fmi2Variability.continuous if v.kind == "Real"
+                                     else Fmi2Variability.discrete)
+        elif v.causality == "output":
+            # initial=exact (with the start value) is what makes fmpy validate clean:
+            # pythonfmu writes no InitialUnknowns for calculated outputs.
+            kwargs["variability"] = (Fmi2Variability.continuous if v.kind == "Real"
+                                     else Fmi2Variability.discrete)
+            kwargs["initial"] = Fmi2Initial.exact
+        else:
+            kwargs["variability"] = Fmi2Variability.fixed
+            kwargs["initial"] = Fmi2Initial.exact
+        cls = {"Real": Real, "Integer": Integer, "String": String}[v.kind]
+        slave.register_variable(cls(v.name, **kwargs))
+
+
+def annotate(root, interface):
+    """Add units, unit definitions and choice lists to pythonfmu's model description.
+
+    ``root`` is the ``fmiModelDescription`` Element from ``Fmi2Slave.to_xml``.
+    """
+    from xml.etree.ElementTree import Element, SubElement
+
+    by_name = {v.name: v for v in interface}
+    used = []
+    for sv in root.iter("ScalarVariable"):
+        v = by_name.get(sv.get("name"))
+        if v is None:
+            continue
+        if v.kind == "Real":
+            sv.find("Real").set("unit", v.unit)
+            if v.unit not in used:
+                used.append(v.unit)
+        if v.choices:
+            sv.set("description", f"{v.description} (one of: {', '.join(v.choices)})")
+    units = Element("UnitDefinitions")
+    for name in used:
+        unit = SubElement(units, "Unit", {"name": name})
+        SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
+    # FMI 2.0 schema order: CoSimulation, UnitDefinitions, ..., LogCategories, DefaultExperiment.
+    position = list(root).index(root.find("CoSimulation")) + 1
+    root.insert(position, units)
+    return root
+
+
+def check_inputs(slave, names):
+    """Return an error message naming the first non-finite input, or None."""
+    for name in names:
+        value = getattr(slave, name)
+        if not math.isfinite(value):
+            return f"input {name} = {value!r} is not finite; step refused"
+    return None
+
+
+def check_choice(slave, var):
+    """Raise ValueError if a String parameter is not one of its choices."""
+    value = getattr(slave, var.name)
+    if value not in var.choices:
+        raise ValueError(f"parameter {var.name} = {value!r}: expected one of {list(var.choices)}")
+
+
+def check_step(slave, current_time, step_size):
+    """Return an error message for a non-positive or non-finite step, or None."""
+    if not (step_size > 0.0 and math.isfinite(step_size)):
+        return (f"communication step size {step_size!r} at t = {current_time!r} s: "
+                "expected a finite value > 0")
+    return None
+
+
+def snapshot(slave, interface, internals):
+    """The complete state of a slave as a JSON-serialisable dict.
+
+    pythonfmu's default saves only registered variables; a slave's integrator
+    states, buffers and flags (``internals``, attribute names) are what make a
+    restore exact, so they are saved too (deep-copied lists).
+    """
+    state = {v.name: getattr(slave, v.name) for v in interface}
+    for name in internals:
+        value = getattr(slave, name)
+        state[name] = _plain(value)
+    return state
+
+
+def restore(slave, state):
+    """Inverse of :func:`snapshot` (accepts its JSON round trip)."""
+    for name, value in state.items():
+        setattr(slave, name, _plain(value))
+
+
+def _plain(value):
+    if isinstance(value, (list, tuple)):
+        return [_plain(x) for x in value]
+    return value
