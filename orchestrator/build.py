@@ -37,8 +37,9 @@ FMUS = (
     FmuSource("DelayLine", "controller_src/delay_line.py"),
     FmuSource("NeckObserver", "controller_src/neck_observer.py"),
     FmuSource("SMCController", "controller_src/smc_controller.py"),
-    FmuSource("Stimuli", "controller_src/stimuli_source.py"),
 )
+# Built per scenario (its table is a resource), not by build_all.
+STIMULI = FmuSource("Stimuli", "controller_src/stimuli_source.py")
 
 
 def _shared_modules(text):
@@ -128,7 +129,7 @@ def build_all(dest=FMU_DIR, force=False, log=print):
 
 def find(name):
     """The FmuSource called ``name``."""
-    for src in FMUS:
+    for src in FMUS + (STIMULI,):
         if src.name == name:
             return src
-    raise KeyError(f"no FMU called {name!r}; known: {[s.name for s in FMUS]}")
+    raise KeyError(f"no FMU called {name!r}; known: {[s.name for s in FMUS + (STIMULI,)]}")

@@ -1,0 +1,78 @@
+"""DelayLine: the 25 ms sensory feedback delay as a two-channel FMI 2.0 slave."""
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+
+from controller_src.lti import METHODS, Delay
+from plant_src.fmi_interface import (Var, annotate, check_choice, check_inputs, check_step,
+                                     declare, restore, snapshot)
+
+
+class DelayLine(Fmi2Slave):
+    """Two delayed channels y1 = D[u1], y2 = D[u2] (methods: see lti.py).
+
+    Before the first step each channel sits in steady state at its input
+    value at initialisation.  A delay of 0 passes the input straight through.
+    """
+
+    description = "Two-channel sensory delay: lag2 (CNTRH3), exact transport or Pade"
+    author = "headneck"
+    version = "0.1"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
+
+    INTERFACE = (
+        Var("u1", "input", "1", 0.0, "channel 1 input (e.g. joint angle, any unit)"),
+        Var("u2", "input", "1", 0.0, "channel 2 input (e.g. joint velocity, any unit)"),
+        Var("y1", "output", "1", 0.0, "channel 1 delayed output"),
+        Var("y2", "output", "1", 0.0, "channel 2 delayed output"),
+        Var("delay", "parameter", "s", 0.025, "delay (lag2: DC group delay 2*tau)"),
+        Var("method", "parameter", "", "lag2",
+            "lag2 = 1/(1+s*tau)^2 with tau = delay/2 (CNTRH3, default: reproduces the thesis); "
+            "transport = exact pure delay (constant step); pade = Pade approximant",
+            kind="String", choices=METHODS),
+        Var("order", "parameter", "1", 2, "order of the Pade approximant", kind="Integer"),
+    )
+    INPUTS = ("u1", "u2")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        declare(self, self.INTERFACE)
+        self._channels = ()
+
+    def to_xml(self, model_options=None):
+        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
+
+    def exit_initialization_mode(self):
+        check_choice(self, self.INTERFACE[5])
+        self._channels = (Delay(self.delay, self.method, self.order),
+                          Delay(self.delay, self.method, self.order))
+        self._channels[0].reset(self.u1)
+        self._channels[1].reset(self.u2)
+        self.y1, self.y2 = self.u1, self.u2
+
+    def do_step(self, current_time, step_size):
+        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
+        if problem:
+            self.log(problem, Fmi2Status.error)
+            return False
+        c1, c2 = self._channels
+        try:
+            self.y1 = c1.step(self.u1, step_size)
+            self.y2 = c2.step(self.u2, step_size)
+        except ValueError as err:
+            self.log(f"t = {current_time!r} s: {err}", Fmi2Status.error)
+            return False
+        return True
+
+    def _get_fmu_state(self):
+        state = snapshot(self, self.INTERFACE, ())
+        state["_channels"] = [c.get_state() for c in self._channels]
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)          # the host may restore the same state again
+        channels = state.pop("_channels")
+        restore(self, state)
+        self._channels = tuple(Delay(self.delay, self.method, self.order) for _ in channels)
+        for c, s in zip(self._channels, channels):
+            c.set_state(s)

@@ -1,0 +1,158 @@
+"""NeckObserver: the sliding mode observer of CNTRH3 (the brain's internal model)."""
+import math
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+
+from controller_src.lti import METHODS, Delay
+from plant_src import physics
+from plant_src.fmi_interface import (Var, annotate, check_choice, check_inputs, check_step,
+                                     declare, restore, snapshot)
+
+
+class NeckObserver(Fmi2Slave):
+    """Sliding mode observer with the internal model of model-spec §5.2.
+
+    The observer delays its own estimate through the same delay model as the
+    sensory path and corrects on (delayed estimate − delayed measurement):
+    by linearity this equals CNTRH3's filter on the estimation error (§5.3).
+    Excitation and active state are internal copies, explicit Euler as in
+    CNTRH3, τ switched by the sign of the *estimated* muscle velocity.
+    ``phi_ddot_hat`` is ACCH: model acceleration including the correction.
+    """
+
+    description = "Sliding mode observer of the head-neck state (internal representation)"
+    author = "headneck"
+    version = "0.1"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
+
+    INTERFACE = (
+        Var("phi_meas", "input", "rad", 0.0, "measured (delayed) joint angle"),
+        Var("phi_dot_meas", "input", "rad/s", 0.0, "measured (delayed) joint velocity"),
+        Var("u_flex", "input", "1", 0.0, "efference copy of the flexor neural input"),
+        Var("u_ext", "input", "1", 0.0, "efference copy of the extensor neural input"),
+
+        Var("phi_hat", "output", "rad", 0.0, "estimated joint angle"),
+        Var("phi_dot_hat", "output", "rad/s", 0.0, "estimated joint velocity"),
+        Var("phi_ddot_hat", "output", "rad/s2", 0.0,
+            "estimated acceleration incl. correction term (ACCH)"),
+        Var("E_flex_hat", "output", "1", 0.0, "estimated flexor excitation"),
+        Var("E_ext_hat", "output", "1", 0.0, "estimated extensor excitation"),
+        Var("A_flex_hat", "output", "1", 0.0, "estimated flexor active state"),
+        Var("A_ext_hat", "output", "1", 0.0, "estimated extensor active state"),
+        Var("e_pos", "output", "rad", 0.0, "position error the observer corrects on"),
+        Var("e_vel", "output", "rad/s", 0.0, "velocity error the observer corrects on"),
+
+        Var("K1", "parameter", "1/s", 10.0, "position correction gain"),
+        Var("K2", "parameter", "1/s2", 160.0, "velocity correction gain"),
+        Var("measurement", "parameter", "", "posvel",
+            "posvel = position and velocity errors (Sec 4.6), pos = position only (Sec 4.5)",
+            kind="String", choices=("posvel", "pos")),
+        Var("switching", "parameter", "", "sat",
+            "sat = unit boundary layer (CNTRH3), sign = pure sliding (Eq 4.4)",
+            kind="String", choices=("sat", "sign")),
+        Var("delay", "parameter", "s", 0.025,
+            "delay applied to the own estimate; must match the sensory delay (0 = undelayed)"),
+        Var("method", "parameter", "", "lag2", "delay model, as DelayLine",
+            kind="String", choices=METHODS),
+        Var("order", "parameter", "1", 2, "order of the Pade approximant", kind="Integer"),
+        Var("tau_e", "parameter", "s", physics.TAU_E, "internal excitation time constant"),
+        Var("tau_act", "parameter", "s", physics.TAU_ACT, "internal activation time constant"),
+        Var("tau_deact", "parameter", "s", physics.TAU_DEACT, "internal deactivation time constant"),
+        Var("phi_hat0", "parameter", "rad", 0.0, "initial estimated angle"),
+        Var("phi_dot_hat0", "parameter", "rad/s", 0.0, "initial estimated velocity"),
+    )
+    INPUTS = ("phi_meas", "phi_dot_meas", "u_flex", "u_ext")
+    STATE = ("_x", "_F", "_vf", "_ve")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        declare(self, self.INTERFACE)
+        self._model = physics.make_internal_model(physics.InternalModel())
+        self._x = [0.0] * 6           # φ^, ω^, E_f, A_f, E_e, A_e
+        self._F = self._vf = self._ve = 0.0
+        self._delays = ()
+
+    def to_xml(self, model_options=None):
+        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
+
+    def exit_initialization_mode(self):
+        for v in self.INTERFACE:
+            if v.choices:
+                check_choice(self, v)
+        for name in ("tau_e", "tau_act", "tau_deact"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"parameter {name} = {getattr(self, name)!r}: expected > 0")
+        self._x = [self.phi_hat0, self.phi_dot_hat0, 0.0, 0.0, 0.0, 0.0]
+        self._delays = (Delay(self.delay, self.method, self.order),
+                        Delay(self.delay, self.method, self.order))
+        self._delays[0].reset(self.phi_hat0)
+        self._delays[1].reset(self.phi_dot_hat0)
+        self._evaluate()
+        self._publish(0.0)
+
+    def do_step(self, current_time, step_size):
+        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
+        if problem:
+            self.log(problem, Fmi2Status.error)
+            return False
+        h = step_size
+        phi, w, Ef, Af, Ee, Ae = self._x
+        dp, dv = self._delays
+        # errors between the equally delayed estimate and the delayed measurement
+        ep = dp.y - self.phi_meas
+        ev = dv.y - self.phi_dot_meas
+        if self.switching == "sat":
+            sp = ep if -1.0 <= ep <= 1.0 else math.copysign(1.0, ep)
+            sv = ev if -1.0 <= ev <= 1.0 else math.copysign(1.0, ev)
+        else:
+            sp = math.copysign(1.0, ep) if ep else 0.0
+            sv = math.copysign(1.0, ev) if ev else 0.0
+        if self.measurement == "pos":
+            sv = sp
+        F = self._F
+        acc = F - self.K2 * sv
+        tf = physics.activation_tau("fortran", Ef, Af, self._vf, self.tau_act, self.tau_deact)
+        te = physics.activation_tau("fortran", Ee, Ae, self._ve, self.tau_act, self.tau_deact)
+        try:
+            dp.step(phi, h)
+            dv.step(w, h)
+        except ValueError as err:
+            self.log(f"t = {current_time!r} s: {err}", Fmi2Status.error)
+            return False
+        self._x = [phi + h * (w - self.K1 * sp), w + h * acc,
+                   Ef + h * (self.u_flex - Ef) / self.tau_e, Af + h * (Ef - Af) / tf,
+                   Ee + h * (self.u_ext - Ee) / self.tau_e, Ae + h * (Ee - Ae) / te]
+        if not all(math.isfinite(x) for x in self._x):
+            self.log(f"estimate became non-finite at t = {current_time + h!r} s", Fmi2Status.error)
+            return False
+        self.e_pos, self.e_vel = ep, ev
+        self._evaluate()
+        # The correction term is the one of this step: the next measurement
+        # is not known until the next step (one step of latency, §13).
+        self._publish(self.K2 * sv)
+        return True
+
+    def _evaluate(self):
+        """Internal-model acceleration and muscle velocities at the current estimate."""
+        phi, w, _, Af, _, Ae = self._x
+        self._F, self._vf, self._ve = self._model(phi, w, Af, Ae)
+
+    def _publish(self, correction):
+        (self.phi_hat, self.phi_dot_hat, self.E_flex_hat, self.A_flex_hat,
+         self.E_ext_hat, self.A_ext_hat) = self._x
+        self.phi_ddot_hat = self._F - correction
+
+    def _get_fmu_state(self):
+        state = snapshot(self, self.INTERFACE, self.STATE)
+        state["_delays"] = [d.get_state() for d in self._delays]
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)
+        delays = state.pop("_delays")
+        restore(self, state)
+        self._delays = tuple(Delay(self.delay, self.method, self.order) for _ in delays)
+        for d, s in zip(self._delays, delays):
+            d.set_state(s)

@@ -1,0 +1,126 @@
+"""Stimuli: piecewise-linear signals of time from a CSV table, as an FMI 2.0 source.
+
+The table lives in the FMU's resources as ``stimuli.csv``: a header
+``time,<name>,...`` and rows sorted by time.  A repeated time makes a jump
+(the value after it holds from that instant on: right-continuous).  Before
+the first and after the last row the end values are held.  The orchestrator
+evaluates the same :class:`Table` when it applies stimuli directly, so both
+ways give the same inputs.
+"""
+import bisect
+import csv
+import math
+import os
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+
+from plant_src.fmi_interface import Var, annotate, check_step, declare, restore, snapshot
+
+CSV_NAME = "stimuli.csv"
+
+
+class Table:
+    """Piecewise-linear signal(s) of time; ``value(i, t)`` for column i."""
+
+    def __init__(self, times, columns):
+        if not times:
+            raise ValueError("stimuli table has no rows")
+        if any(b < a for a, b in zip(times, times[1:])):
+            raise ValueError("stimuli table: times must be non-decreasing")
+        if not all(math.isfinite(x) for col in columns for x in col):
+            raise ValueError("stimuli table holds a non-finite value")
+        self.times = list(times)
+        self.columns = [list(c) for c in columns]
+
+    def value(self, i, t):
+        ts, ys = self.times, self.columns[i]
+        k = bisect.bisect_right(ts, t)       # first index with time > t
+        if k == 0:
+            return ys[0]
+        if k == len(ts):
+            return ys[-1]
+        t0, t1 = ts[k - 1], ts[k]
+        if t1 == t0:
+            return ys[k - 1]
+        return ys[k - 1] + (ys[k] - ys[k - 1]) * (t - t0) / (t1 - t0)
+
+
+def read_csv(path):
+    """(names, Table) from a stimuli CSV."""
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
+    header, body = rows[0], rows[1:]
+    if header[0].strip() != "time":
+        raise ValueError(f"{path}: first column must be 'time', got {header[0]!r}")
+    data = [[float(x) for x in r] for r in body]
+    names = [h.strip() for h in header[1:]]
+    return names, Table([r[0] for r in data], [[r[i + 1] for r in data] for i in range(len(names))])
+
+
+def write_csv(path, names, table):
+    """Write a Table as a stimuli CSV (repr floats: the round trip is exact)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time"] + list(names))
+        for k, t in enumerate(table.times):
+            w.writerow([repr(t)] + [repr(c[k]) for c in table.columns])
+
+
+def grid_time(start, t, h):
+    """t + h snapped to the master's grid start + n·h when it is on it.
+
+    Masters compute communication points as start + n·h; t + h can differ
+    from that by one ulp, which matters at a jump placed on a grid point.
+    """
+    n = round((t + h - start) / h)
+    tg = start + n * h
+    return tg if abs(tg - (t + h)) <= 1e-9 * h else t + h
+
+
+class Stimuli(Fmi2Slave):
+    """Table-driven source: one Real output per CSV column (unit-less, see the
+    scenario for their meaning), plus nothing else."""
+
+    description = "Piecewise-linear stimuli from resources/stimuli.csv"
+    author = "headneck"
+    version = "0.1"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        path = os.path.join(self.resources or "", CSV_NAME)
+        self._names, self._table = read_csv(path)
+        self.INTERFACE = tuple(Var(n, "output", "1", self._table.value(i, 0.0),
+                                   f"stimulus column {n!r} of {CSV_NAME}")
+                               for i, n in enumerate(self._names))
+        declare(self, self.INTERFACE)
+        self._start = 0.0
+
+    def to_xml(self, model_options=None):
+        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self._start = start_time
+
+    def exit_initialization_mode(self):
+        self._publish(self._start)
+
+    def do_step(self, current_time, step_size):
+        problem = check_step(self, current_time, step_size)
+        if problem:
+            self.log(problem, Fmi2Status.error)
+            return False
+        self._publish(grid_time(self._start, current_time, step_size))
+        return True
+
+    def _publish(self, t):
+        for i, n in enumerate(self._names):
+            setattr(self, n, self._table.value(i, t))
+
+    def _get_fmu_state(self):
+        return snapshot(self, self.INTERFACE, ("_start",))
+
+    def _set_fmu_state(self, state):
+        restore(self, state)

@@ -1,0 +1,251 @@
+"""Runtime adapters: one FMU instance (through fmpy/ctypes) or one slave class
+stepped in-process, behind the same small interface the master needs.
+
+Both expose ``variables`` (name -> (value reference, causality, type)),
+typed ``set_values``, the life-cycle calls, and ``bind(in_vrs, out_vrs)``
+which returns the three hot-path callables ``set_inputs(values)``,
+``do_step(t, h) -> status`` and ``get_outputs(values)`` working on
+pre-allocated ctypes arrays.  In-process mode runs exactly the Python calls
+pythonfmu's C layer makes (``set_real``, ``do_step``, ``get_real``), so both
+modes give the same floats.
+"""
+import ctypes
+import importlib
+from pathlib import Path
+import shutil
+import tempfile
+import zipfile
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
+                       defaultCallbacks)
+
+from . import build
+
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
+class ComponentError(RuntimeError):
+    """An FMU could not be used as a component; the message says why."""
+
+
+def check_fmu(path):
+    """Read an FMU's model description; refuse what this master cannot run."""
+    path = Path(path)
+    if not path.exists():
+        hint = " (run `headneck build` first)" if path.parent.name == "fmus" else ""
+        raise ComponentError(f"{path}: no such FMU{hint}")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as err:
+        raise ComponentError(f"{path}: cannot read modelDescription.xml ({err})") from None
+    if md.fmiVersion != "2.0":
+        raise ComponentError(f"{path}: FMI {md.fmiVersion} FMU; headneck's master runs FMI 2.0 "
+                             "co-simulation FMUs only")
+    if md.coSimulation is None:
+        raise ComponentError(f"{path}: model-exchange-only FMU; headneck's master needs the "
+                             "co-simulation interface (it does not integrate ODEs itself)")
+    return md
+
+
+class FmiComponent:
+    """An FMU instance driven through direct ctypes calls."""
+
+    def __init__(self, name, path, unzip_dir=None):
+        self.name = name
+        self.path = Path(path)
+        self.md = check_fmu(path)
+        self.variables = {v.name: (v.valueReference, v.causality, v.type)
+                          for v in self.md.modelVariables}
+        self.model_name = self.md.modelName
+        self.messages = []
+        self._unzip = unzip_dir or extract(str(path))
+        self._owns_unzip = unzip_dir is None
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self._callbacks = fmi2CallbackFunctions()
+        self._logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.logger = self._logger
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(self._callbacks))
+        except Exception:        # older fmpy: messages arrive unformatted, still readable
+            pass
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+
+    def _log(self, env, instance, status, category, message):
+        self.messages.append((STATUS[status] if 0 <= status < 6 else str(status),
+                              message.decode("utf-8", "replace") if message else ""))
+
+    def _call(self, what, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as err:
+            raise ComponentError(f"{self.name}: {what} failed: {self.last_message() or err}") from None
+
+    def last_message(self):
+        return "; ".join(m for s, m in self.messages[-3:] if s != "OK")
+
+    def setup(self, start, stop):
+        self._call("setupExperiment", self.fmu.setupExperiment, None, start, stop)
+
+    def enter_init(self):
+        self._call("enterInitializationMode", self.fmu.enterInitializationMode)
+
+    def exit_init(self):
+        self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+
+    def set_values(self, values):
+        """Set typed values by name (parameters, input start values)."""
+        for name, value in values.items():
+            vr, _, typ = self.variables[name]
+            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                      "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[typ]
+            self._call(f"setting {name} = {value!r}", setter, [vr], [value])
+
+    def get_real(self, names):
+        return self.fmu.getReal([self.variables[n][0] for n in names])
+
+    def bind(self, in_vrs, in_vals, out_vrs, out_vals):
+        f = self.fmu._functions
+        set_real, do_step, get_real = f["fmi2SetReal"], f["fmi2DoStep"], f["fmi2GetReal"]
+        c = self.fmu.component
+        n_in, n_out = len(in_vrs), len(out_vrs)
+
+        def set_inputs():
+            return set_real(c, in_vrs, n_in, in_vals) if n_in else 0
+
+        def step(t, h):
+            return do_step(c, t, h, 1)
+
+        def get_outputs():
+            return get_real(c, out_vrs, n_out, out_vals) if n_out else 0
+
+        return set_inputs, step, get_outputs
+
+    def get_state(self):
+        return self.fmu.getFMUstate()
+
+    def set_state(self, state):
+        self.fmu.setFMUstate(state)
+
+    def close(self):
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        try:
+            self.fmu.freeInstance()
+        except Exception:
+            pass
+        if self._owns_unzip:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+class InProcessComponent:
+    """One of headneck's slave classes, stepped directly in this interpreter."""
+
+    def __init__(self, name, path):
+        self.name = name
+        self.path = Path(path)
+        model_name = self.path.stem
+        if self.path.exists():
+            model_name = check_fmu(self.path).modelName
+        try:
+            src = build.find(model_name)
+        except KeyError:
+            raise ComponentError(f"{name}: {self.path} ({model_name}) is not a headneck component; "
+                                 "in-process mode runs headneck's own slave classes only "
+                                 "(use --mode fmi)") from None
+        module = importlib.import_module(src.script[:-3].replace("/", "."))
+        cls = getattr(module, src.name)
+        self._resources = tempfile.mkdtemp(prefix=f"headneck_{name}_")
+        if self.path.exists():
+            with zipfile.ZipFile(self.path) as z:
+                for member in z.namelist():
+                    if member.startswith("resources/") and member.endswith(".csv"):
+                        target = Path(self._resources) / Path(member).name
+                        target.write_bytes(z.read(member))
+        self.slave = cls(instance_name=name, resources=self._resources)
+        self.model_name = src.name
+        self.variables = {v.name: (v.value_reference, v.causality.name, type(v).__name__)
+                          for v in self.slave.vars.values()}
+        self.messages = []
+
+    def _drain(self):
+        for m in self.slave.log_queue:
+            self.messages.append((m.status.name.capitalize(), m.msg))
+        self.slave.log_queue.clear()
+
+    def last_message(self):
+        self._drain()
+        return "; ".join(m for s, m in self.messages[-3:] if s != "Ok")
+
+    def _call(self, what, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as err:
+            raise ComponentError(f"{self.name}: {what} failed: {err}") from None
+        finally:
+            self._drain()
+
+    def setup(self, start, stop):
+        self._call("setup_experiment", self.slave.setup_experiment, start, stop, None)
+
+    def enter_init(self):
+        self._call("enter_initialization_mode", self.slave.enter_initialization_mode)
+
+    def exit_init(self):
+        self._call("exit_initialization_mode", self.slave.exit_initialization_mode)
+
+    def set_values(self, values):
+        for name, value in values.items():
+            vr, _, typ = self.variables[name]
+            setter = {"Real": self.slave.set_real, "Integer": self.slave.set_integer,
+                      "Boolean": self.slave.set_boolean, "String": self.slave.set_string}[typ]
+            self._call(f"setting {name} = {value!r}", setter, [vr], [value])
+
+    def get_real(self, names):
+        return self.slave.get_real([self.variables[n][0] for n in names])
+
+    def bind(self, in_vrs, in_vals, out_vrs, out_vals):
+        slave = self.slave
+        in_list, out_list = list(in_vrs), list(out_vrs)
+        n_out = len(out_list)
+        set_real, do_step, get_real = slave.set_real, slave.do_step, slave.get_real
+
+        def set_inputs():
+            set_real(in_list, in_vals[:])
+            return 0
+
+        def step(t, h):
+            try:
+                ok = do_step(t, h)
+            except Exception as err:
+                slave.log(f"{type(err).__name__}: {err}")
+                self._drain()
+                self.messages.append(("Error", f"{type(err).__name__}: {err}"))
+                return 3
+            if slave.log_queue:
+                self._drain()
+            return 0 if ok else 2
+
+        def get_outputs():
+            values = get_real(out_list)
+            for i in range(n_out):
+                out_vals[i] = values[i]
+            return 0
+
+        return set_inputs, step, get_outputs
+
+    def get_state(self):
+        return self.slave._get_fmu_state()
+
+    def set_state(self, state):
+        self.slave._set_fmu_state(state)
+
+    def close(self):
+        shutil.rmtree(self._resources, ignore_errors=True)

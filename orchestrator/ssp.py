@@ -1,0 +1,162 @@
+"""SSP 1.0 System Structure Descriptions: read and write the systems headneck runs.
+
+What headneck uses of SSP 1.0:
+
+* ``ssd:Component`` (name, ``source`` = FMU path relative to the .ssd) with
+  ``ssd:Connectors`` (name, kind input/output/parameter, ``ssc:Real`` ...);
+* ``ssd:ParameterBindings``: inline ``ssv:ParameterSet`` or ``source`` = an
+  ``.ssv`` file (relative to the .ssd), on a component;
+* ``ssd:Connections`` (startElement/startConnector → endElement/endConnector);
+* an annotation ``org.headneck.master`` on the system with the master
+  algorithm and the Gauss-Seidel order, where the graph has a loop.
+"""
+from dataclasses import dataclass, field
+from pathlib import Path
+import xml.etree.ElementTree as ET
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "hn": "https://github.com/headneck/master",
+}
+ANNOTATION = "org.headneck.master"
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+
+
+@dataclass
+class Component:
+    """One FMU instance of a system."""
+
+    name: str
+    source: Path
+    connectors: dict = field(default_factory=dict)     # name -> (kind, type)
+    parameters: dict = field(default_factory=dict)     # name -> value (float, int, str)
+
+
+@dataclass
+class Connection:
+    start: str
+    start_connector: str
+    end: str
+    end_connector: str
+
+    def __str__(self):
+        return f"{self.start}.{self.start_connector} -> {self.end}.{self.end_connector}"
+
+
+@dataclass
+class System:
+    """A co-simulation system: components, connections, master settings."""
+
+    name: str
+    components: dict
+    connections: list
+    order: list = field(default_factory=list)
+    algorithm: str = "gauss-seidel"
+    description: str = ""
+    path: Path = None
+
+
+def _q(tag):
+    p, t = tag.split(":")
+    return f"{{{NS[p]}}}{t}"
+
+
+def _read_parameter_set(elem):
+    values = {}
+    for p in elem.iter(_q("ssv:Parameter")):
+        for kind, conv in (("Real", float), ("Integer", int), ("Boolean", lambda v: v == "true"),
+                           ("String", str)):
+            v = p.find(_q(f"ssv:{kind}"))
+            if v is not None:
+                values[p.get("name")] = conv(v.get("value"))
+                break
+    return values
+
+
+def read_ssd(path):
+    """Parse an .ssd file into a :class:`System` (sources resolved to absolute paths)."""
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as err:
+        raise ValueError(f"{path}: not a readable SSD ({err})") from None
+    if root.tag != _q("ssd:SystemStructureDescription"):
+        raise ValueError(f"{path}: root element is {root.tag}, expected ssd:SystemStructureDescription")
+    system = root.find(_q("ssd:System"))
+    if system is None:
+        raise ValueError(f"{path}: no ssd:System element")
+    components = {}
+    for c in system.iter(_q("ssd:Component")):
+        comp = Component(c.get("name"), (path.parent / c.get("source")).resolve())
+        for con in c.iter(_q("ssd:Connector")):
+            kinds = [child.tag.split("}")[1] for child in con]
+            comp.connectors[con.get("name")] = (con.get("kind"), kinds[0] if kinds else "Real")
+        for b in c.iter(_q("ssd:ParameterBinding")):
+            if b.get("source"):
+                ssv = ET.parse(path.parent / b.get("source")).getroot()
+                comp.parameters.update(_read_parameter_set(ssv))
+            else:
+                comp.parameters.update(_read_parameter_set(b))
+        components[comp.name] = comp
+    connections = [Connection(c.get("startElement"), c.get("startConnector"),
+                              c.get("endElement"), c.get("endConnector"))
+                   for c in system.iter(_q("ssd:Connection"))]
+    for con in connections:
+        for end in (con.start, con.end):
+            if end not in components:
+                raise ValueError(f"{path}: connection {con} names unknown component {end!r}")
+    order, algorithm = [], "gauss-seidel"
+    for a in system.iter(_q("ssc:Annotation")):
+        if a.get("type") == ANNOTATION:
+            m = a.find(_q("hn:Master"))
+            if m is not None:
+                order = m.get("order", "").split()
+                algorithm = m.get("algorithm", algorithm)
+    desc = system.get("description", "") or root.get("description", "")
+    return System(system.get("name", path.stem), components, connections, order, algorithm, desc, path)
+
+
+def write_ssd(system, path, sources):
+    """Write ``system`` as an .ssd; ``sources`` maps component name -> source URI."""
+    root = ET.Element(_q("ssd:SystemStructureDescription"),
+                      {"version": "1.0", "name": system.name})
+    sys_el = ET.SubElement(root, _q("ssd:System"), {"name": system.name,
+                                                     "description": system.description})
+    elements = ET.SubElement(sys_el, _q("ssd:Elements"))
+    for comp in system.components.values():
+        c = ET.SubElement(elements, _q("ssd:Component"),
+                          {"name": comp.name, "source": sources[comp.name],
+                           "type": "application/x-fmu-sharedlibrary"})
+        cons = ET.SubElement(c, _q("ssd:Connectors"))
+        for name, (kind, typ) in comp.connectors.items():
+            con = ET.SubElement(cons, _q("ssd:Connector"), {"name": name, "kind": kind})
+            ET.SubElement(con, _q(f"ssc:{typ}"))
+        if comp.parameters:
+            pb = ET.SubElement(ET.SubElement(c, _q("ssd:ParameterBindings")), _q("ssd:ParameterBinding"))
+            ps = ET.SubElement(ET.SubElement(pb, _q("ssd:ParameterValues")), _q("ssv:ParameterSet"),
+                               {"version": "1.0", "name": comp.name})
+            params = ET.SubElement(ps, _q("ssv:Parameters"))
+            for name, value in comp.parameters.items():
+                p = ET.SubElement(params, _q("ssv:Parameter"), {"name": name})
+                if isinstance(value, bool):
+                    ET.SubElement(p, _q("ssv:Boolean"), {"value": str(value).lower()})
+                elif isinstance(value, int):
+                    ET.SubElement(p, _q("ssv:Integer"), {"value": str(value)})
+                elif isinstance(value, float):
+                    ET.SubElement(p, _q("ssv:Real"), {"value": repr(value)})
+                else:
+                    ET.SubElement(p, _q("ssv:String"), {"value": str(value)})
+    conns = ET.SubElement(sys_el, _q("ssd:Connections"))
+    for con in system.connections:
+        ET.SubElement(conns, _q("ssd:Connection"),
+                      {"startElement": con.start, "startConnector": con.start_connector,
+                       "endElement": con.end, "endConnector": con.end_connector})
+    ann = ET.SubElement(ET.SubElement(sys_el, _q("ssd:Annotations")), _q("ssc:Annotation"),
+                        {"type": ANNOTATION})
+    ET.SubElement(ann, _q("hn:Master"), {"algorithm": system.algorithm,
+                                          "order": " ".join(system.order)})
+    ET.indent(root)
+    ET.ElementTree(root).write(path, xml_declaration=True, encoding="UTF-8")
