@@ -46,6 +46,36 @@ class Table:
             return ys[k - 1]
         return ys[k - 1] + (ys[k] - ys[k - 1]) * (t - t0) / (t1 - t0)
 
+    def left(self, i, t):
+        """Left limit of column i at t (differs from ``value`` at a jump)."""
+        ts, ys = self.times, self.columns[i]
+        k = bisect.bisect_left(ts, t)        # first index with time >= t
+        if k == 0:
+            return ys[0]
+        if k == len(ts):
+            return ys[-1]
+        t0, t1 = ts[k - 1], ts[k]
+        return ys[k - 1] + (ys[k] - ys[k - 1]) * (t - t0) / (t1 - t0)
+
+
+def merge(tables):
+    """One multi-column Table equal to single-column ``tables`` at every time.
+
+    Between consecutive breakpoints of the union every input is linear, so
+    the merge is exact; a jump of any input becomes a repeated time.
+    """
+    times = sorted({t for tab in tables for t in tab.times})
+    out_t, cols = [], [[] for _ in tables]
+    for t in times:
+        left = [tab.left(0, t) for tab in tables]
+        right = [tab.value(0, t) for tab in tables]
+        rows = (left, right) if left != right else (right,)
+        for row in rows:
+            out_t.append(t)
+            for c, v in zip(cols, row):
+                c.append(v)
+    return Table(out_t, cols)
+
 
 def read_csv(path):
     """(names, Table) from a stimuli CSV."""

@@ -1,0 +1,60 @@
+"""Figures of a run, laid out like the thesis figures (angle, input, active states)."""
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+# panel -> (y label, [(signal, label, style)])
+PANELS = {
+    "angle": ("joint angle [rad]", [
+        ("plant.phi", "φ (plant)", "-"), ("observer.phi_hat", "φ̂ (estimate)", "--"),
+        ("controller.phi_ref", "setpoint", ":")]),
+    "velocity": ("angular velocity [rad/s]", [
+        ("plant.phi_dot", "φ̇ (plant)", "-"), ("observer.phi_dot_hat", "φ̇̂ (estimate)", "--")]),
+    "input": ("neural input [-]", [
+        ("controller.u", "u (+ flexor)", "-"), ("controller.u_flex", "u flexor", "-"),
+        ("controller.u_ext", "u extensor", "-")]),
+    "activation": ("active state [-]", [
+        ("plant.A_flex", "A flexor", "-"), ("plant.A_ext", "A extensor", "-")]),
+    "force": ("muscle force [N]", [
+        ("plant.F_flex", "F flexor (CE+PE)", "-"), ("plant.F_ext", "F extensor (CE+PE)", "-")]),
+    "torque": ("torque [N m]", [
+        ("plant.T_ext", "external torque", "-"), ("plant.M_muscles", "muscle moment", "-"),
+        ("plant.M_joint", "joint moment", "--")]),
+    "t1": ("T1 acceleration [m/s²]", [("plant.a_T1_x", "a_T1,x", "-"), ("plant.a_T1_z", "a_T1,z", "--")]),
+}
+
+
+def plot_result(result, path, title="", panels=("angle", "input", "activation"), extra=None):
+    """Write a PNG of the run; panels whose signals were not recorded are skipped.
+
+    ``extra(fig, axes)`` may draw more (e.g. volunteer corridors).
+    """
+    names = set(result.names)
+    shown = [p for p in panels if any(s in names for s, _, _ in PANELS[p][1])]
+    if not shown:
+        shown = []
+    fig, axes = plt.subplots(max(1, len(shown)), 1, figsize=(7.5, 2.2 * max(1, len(shown)) + 0.6),
+                             sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    t = result["time"]
+    for ax, p in zip(axes, shown):
+        label, signals = PANELS[p]
+        for s, lab, style in signals:
+            if s in names:
+                ax.plot(t, result[s], style, label=lab, lw=1.2)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    if title:
+        axes[0].set_title(title, fontsize=10)
+    if result.error is not None:
+        axes[0].text(0.01, 0.95, f"STOPPED: {result.error}", transform=axes[0].transAxes,
+                     color="red", fontsize=7, va="top")
+    if extra is not None:
+        extra(fig, axes)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,87 @@
+"""Run a scenario: the public entry point behind ``headneck run``."""
+from dataclasses import dataclass, replace
+import copy
+from pathlib import Path
+import tempfile
+
+from controller_src.stimuli_source import CSV_NAME, write_csv
+from . import build
+from .master import Result, SimulationError, simulate
+from .scenario import Scenario, evaluate_metrics, load, parameters_by_component
+from .ssp import Component, Connection
+
+
+@dataclass
+class Outcome:
+    scenario: Scenario
+    result: Result
+    metrics: list          # [(name, value, unit, spec)]
+
+
+def stimulus_column(target):
+    """Output name of the Stimuli FMU that carries ``target`` ("plant.T_ext" -> "plant_T_ext")."""
+    return target.replace(".", "_")
+
+
+def build_stimuli_fmu(scn, dest):
+    """Build a Stimuli FMU holding the scenario's stimuli table into ``dest``."""
+    targets, table = scn.stimulus_table()
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    csv_path = dest / CSV_NAME
+    write_csv(csv_path, [stimulus_column(t) for t in targets], table)
+    return build.build_one(build.STIMULI, dest, resources=[csv_path], log=lambda *a: None)
+
+
+def with_stimuli_component(system, scn, fmu_path):
+    """A copy of ``system`` with a ``stimuli`` component wired to the stimulated inputs.
+
+    It is stepped last, so in both algorithms the stimulated inputs during
+    the step from t_n hold the table's value at t_n, as in direct mode.
+    """
+    sysc = copy.deepcopy(system)
+    comp = Component("stimuli", Path(fmu_path))
+    for target in scn.stimuli:
+        col = stimulus_column(target)
+        comp.connectors[col] = ("output", "Real")
+        end, _, var = target.partition(".")
+        sysc.connections.append(Connection("stimuli", col, end, var))
+        sysc.components[end].connectors[var] = ("input", "Real")
+    sysc.components["stimuli"] = comp
+    sysc.order = (list(sysc.order) or list(system.components)) + ["stimuli"]
+    return sysc
+
+
+def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides=None,
+        swaps=None, stimuli_via="master", record=None, progress=None):
+    """Run a scenario (name, path or :class:`Scenario`) and evaluate its metrics.
+
+    ``overrides``: {"comp.var": value} on top of the scenario's parameters;
+    ``stimuli_via``: "master" applies the stimuli to the inputs directly,
+    "fmu" carries them through a generated Stimuli FMU (as an exported system
+    does).  Raises SimulationError with the partial result on failure.
+    """
+    scn = scenario if isinstance(scenario, Scenario) else load(scenario)
+    if stop is not None or step is not None or algorithm is not None:
+        scn = replace(scn, stop=stop if stop is not None else scn.stop,
+                      step=step if step is not None else scn.step,
+                      algorithm=algorithm or scn.algorithm)
+    system = scn.load_system()
+    params = dict(scn.parameters)
+    params.update(overrides or {})
+    params = parameters_by_component(params)
+    targets, table = scn.stimulus_table()
+    record = record or scn.record
+    kwargs = dict(algorithm=scn.algorithm, mode=mode, parameters=params, swaps=swaps,
+                  record=record, record_interval=scn.record_interval, limits=scn.limits,
+                  progress=progress)
+    if stimuli_via == "fmu" and targets:
+        with tempfile.TemporaryDirectory(prefix="headneck_stimuli_") as tmp:
+            fmu = build_stimuli_fmu(scn, tmp)
+            result = simulate(with_stimuli_component(system, scn, fmu), scn.stop, scn.step, **kwargs)
+    elif stimuli_via in ("master", "fmu"):
+        stimuli = {t: (table, i) for i, t in enumerate(targets)}
+        result = simulate(system, scn.stop, scn.step, stimuli=stimuli, **kwargs)
+    else:
+        raise ValueError(f"stimuli_via = {stimuli_via!r}: expected 'master' or 'fmu'")
+    return Outcome(scn, result, evaluate_metrics(scn, result))

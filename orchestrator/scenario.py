@@ -1,0 +1,187 @@
+"""Scenarios: declarative TOML files that say what to run and what to report.
+
+A scenario file (``orchestrator/scenarios/NAME.toml``)::
+
+    description = "one line for `headneck list`"
+    system = "closed_loop"              # orchestrator/systems/<system>.ssd, or a path
+    stop = 1.0                          # s
+    step = 5e-5                         # s (optional)
+    algorithm = "gauss-seidel"          # optional, else the system's
+    record = ["plant.phi", ...]         # recorded signals
+    record_interval = 1e-3              # s (optional)
+    plot = ["angle", "input", "activation"]   # panels of the figure (optional)
+
+    [parameters]                        # on top of the system's bindings
+    "controller.K" = 6000.0
+
+    [stimuli."controller.phi_ref"]      # one per stimulated input
+    step = { time = 0.0, value = 0.5 }
+
+    [[metrics]]
+    name = "rise_time"
+    kind = "rise"                       # see orchestrator.metrics.KINDS
+    signal = "plant.phi"
+    options = { target = 0.5 }
+    thesis = "150-300 ms for fast volunteer movements"   # optional, for the report
+
+Stimulus forms (all become one piecewise-linear Table): ``constant =
+{value}``, ``step = {time, value, before = 0}``, ``pulse = {start, duration,
+amplitude}``, ``half_sine = {start, duration, amplitude, points = 200}``,
+``ramp = {start, rate, until}``, ``table = {times = [...], values = [...]}``,
+``csv = {file, time = "time", column, scale = 1, offset = 0}`` (file relative
+to the scenario file).
+"""
+from dataclasses import dataclass, field
+import csv
+import math
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:          # Python 3.10
+    import tomli as tomllib
+
+from controller_src.stimuli_source import Table, merge
+from . import metrics as _metrics
+from .ssp import read_ssd
+
+HERE = Path(__file__).resolve().parent
+SCENARIO_DIR = HERE / "scenarios"
+SYSTEM_DIR = HERE / "systems"
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    system: str
+    stop: float
+    step: float = 5e-5
+    algorithm: str = None
+    record: list = None
+    record_interval: float = 1e-3
+    parameters: dict = field(default_factory=dict)     # "comp.var" -> value
+    stimuli: dict = field(default_factory=dict)        # "comp.var" -> Table (1 column)
+    metrics: list = field(default_factory=list)
+    plot: list = field(default_factory=lambda: ["angle", "input", "activation"])
+    limits: dict = field(default_factory=dict)
+    path: Path = None
+
+    def load_system(self):
+        p = Path(self.system)
+        if not p.suffix:
+            p = SYSTEM_DIR / f"{self.system}.ssd"
+        elif not p.is_absolute() and self.path is not None:
+            p = self.path.parent / p
+        if not p.exists():
+            raise ValueError(f"scenario {self.name}: system {self.system!r} not found ({p})")
+        return read_ssd(p)
+
+    def stimulus_table(self):
+        """(targets, merged Table) of all stimuli, or ([], None)."""
+        if not self.stimuli:
+            return [], None
+        targets = list(self.stimuli)
+        return targets, merge([self.stimuli[t] for t in targets])
+
+
+def available():
+    """{name: description} of the scenarios shipped with headneck."""
+    out = {}
+    for f in sorted(SCENARIO_DIR.glob("*.toml")):
+        with open(f, "rb") as fh:
+            out[f.stem] = tomllib.load(fh).get("description", "")
+    return out
+
+
+def load(name):
+    """Load a scenario by name (shipped) or by path to a .toml file."""
+    p = Path(name)
+    if p.suffix != ".toml":
+        p = SCENARIO_DIR / f"{name}.toml"
+    if not p.exists():
+        known = ", ".join(available())
+        raise ValueError(f"no scenario {name!r}; known scenarios: {known}")
+    with open(p, "rb") as fh:
+        try:
+            d = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{p}: {err}") from None
+    allowed = {"description", "system", "stop", "step", "algorithm", "record", "record_interval",
+               "parameters", "stimuli", "metrics", "plot", "limits"}
+    unknown = set(d) - allowed
+    if unknown:
+        raise ValueError(f"{p}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+    for key in ("system", "stop"):
+        if key not in d:
+            raise ValueError(f"{p}: missing key {key!r}")
+    stimuli = {target: stimulus(spec, p.parent, f"{p.name}: stimulus {target}")
+               for target, spec in d.get("stimuli", {}).items()}
+    for m in d.get("metrics", []):
+        if m.get("kind") not in _metrics.KINDS:
+            raise ValueError(f"{p}: metric {m.get('name')!r} kind {m.get('kind')!r}: expected one "
+                             f"of {sorted(_metrics.KINDS)}")
+    kw = {k: d[k] for k in ("step", "algorithm", "record", "record_interval", "plot") if k in d}
+    return Scenario(name=p.stem, description=d.get("description", ""), system=d["system"],
+                    stop=float(d["stop"]), parameters=dict(d.get("parameters", {})),
+                    stimuli=stimuli, metrics=list(d.get("metrics", [])),
+                    limits={k: tuple(v) for k, v in d.get("limits", {}).items()}, path=p, **kw)
+
+
+def stimulus(spec, base, what="stimulus"):
+    """One stimulus specification (see module doc) as a one-column Table."""
+    if len(spec) != 1:
+        raise ValueError(f"{what}: give exactly one form, got {sorted(spec)}")
+    (kind, a), = spec.items()
+    try:
+        if kind == "constant":
+            return Table([0.0], [[float(a["value"])]])
+        if kind == "step":
+            return Table([a["time"], a["time"]], [[a.get("before", 0.0), a["value"]]])
+        if kind == "pulse":
+            t0, t1 = a["start"], a["start"] + a["duration"]
+            amp = a["amplitude"]
+            return Table([t0, t0, t1, t1], [[0.0, amp, amp, 0.0]])
+        if kind == "half_sine":
+            n = int(a.get("points", 200))
+            t0, T, amp = a["start"], a["duration"], a["amplitude"]
+            ts = [t0 + T * k / n for k in range(n + 1)]
+            return Table(ts, [[amp * math.sin(math.pi * k / n) for k in range(n + 1)]])
+        if kind == "ramp":
+            return Table([a["start"], a["until"]], [[0.0, a["rate"] * (a["until"] - a["start"])]])
+        if kind == "table":
+            return Table([float(x) for x in a["times"]], [[float(x) for x in a["values"]]])
+        if kind == "csv":
+            path = base / a["file"]
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(r for r in f if not r.startswith("#")))
+            tcol, col = a.get("time", "time"), a["column"]
+            scale, offset = float(a.get("scale", 1.0)), float(a.get("offset", 0.0))
+            tshift = float(a.get("time_offset", 0.0))
+            return Table([float(r[tcol]) + tshift for r in rows],
+                         [[float(r[col]) * scale + offset for r in rows]])
+    except KeyError as err:
+        raise ValueError(f"{what}: form {kind!r} needs key {err}") from None
+    raise ValueError(f"{what}: unknown form {kind!r}; expected constant, step, pulse, half_sine, "
+                     "ramp, table or csv")
+
+
+def parameters_by_component(flat):
+    """{"comp.var": v} -> {"comp": {"var": v}}; names must be qualified."""
+    out = {}
+    for name, value in flat.items():
+        comp, dot, var = name.partition(".")
+        if not dot or not var:
+            raise ValueError(f"parameter {name!r}: expected COMPONENT.VARIABLE")
+        out.setdefault(comp, {})[var] = value
+    return out
+
+
+def evaluate_metrics(scn, result):
+    """[(name, value, unit, spec)] of the scenario's metrics on a result."""
+    out = []
+    t = result["time"]
+    for m in scn.metrics:
+        value = _metrics.evaluate(m["kind"], t, result[m["signal"]], **m.get("options", {}))
+        out.append((m.get("name", m["kind"]), value, m.get("unit", _metrics.UNITS.get(m["kind"], "")), m))
+    return out
