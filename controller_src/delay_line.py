@@ -1,11 +1,10 @@
 """DelayLine: the 25 ms sensory feedback delay as a two-channel FMI 2.0 slave."""
 from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
-from plant_src.fmi_interface import (Var, annotate, check_choice, check_inputs, check_step,
-                                     declare, restore, snapshot)
+from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+                                     step_guard)
 
 
 class DelayLine(Fmi2Slave):
@@ -42,26 +41,19 @@ class DelayLine(Fmi2Slave):
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
+    @init_guard
     def exit_initialization_mode(self):
-        check_choice(self, self.INTERFACE[5])
         self._channels = (Delay(self.delay, self.method, self.order),
                           Delay(self.delay, self.method, self.order))
         self._channels[0].reset(self.u1)
         self._channels[1].reset(self.u2)
         self.y1, self.y2 = self.u1, self.u2
 
+    @step_guard
     def do_step(self, current_time, step_size):
-        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
-        if problem:
-            self.log(problem, Fmi2Status.error)
-            return False
         c1, c2 = self._channels
-        try:
-            self.y1 = c1.step(self.u1, step_size)
-            self.y2 = c2.step(self.u2, step_size)
-        except ValueError as err:
-            self.log(f"t = {current_time!r} s: {err}", Fmi2Status.error)
-            return False
+        self.y1 = c1.step(self.u1, step_size)
+        self.y2 = c2.step(self.u2, step_size)
         return True
 
     def _get_fmu_state(self):

@@ -7,8 +7,8 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
 from plant_src import physics
-from plant_src.fmi_interface import (Var, annotate, check_choice, check_inputs, check_step,
-                                     declare, restore, snapshot)
+from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+                                     step_guard)
 
 
 class NeckObserver(Fmi2Slave):
@@ -65,6 +65,8 @@ class NeckObserver(Fmi2Slave):
     )
     INPUTS = ("phi_meas", "phi_dot_meas", "u_flex", "u_ext")
     STATE = ("_x", "_F", "_vf", "_ve")
+    POSITIVE = ("tau_e", "tau_act", "tau_deact")
+    NONNEGATIVE = ("K1", "K2", "delay")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -77,13 +79,8 @@ class NeckObserver(Fmi2Slave):
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
+    @init_guard
     def exit_initialization_mode(self):
-        for v in self.INTERFACE:
-            if v.choices:
-                check_choice(self, v)
-        for name in ("tau_e", "tau_act", "tau_deact"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"parameter {name} = {getattr(self, name)!r}: expected > 0")
         self._x = [self.phi_hat0, self.phi_dot_hat0, 0.0, 0.0, 0.0, 0.0]
         self._delays = (Delay(self.delay, self.method, self.order),
                         Delay(self.delay, self.method, self.order))
@@ -92,11 +89,8 @@ class NeckObserver(Fmi2Slave):
         self._evaluate()
         self._publish(0.0)
 
+    @step_guard
     def do_step(self, current_time, step_size):
-        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
-        if problem:
-            self.log(problem, Fmi2Status.error)
-            return False
         h = step_size
         phi, w, Ef, Af, Ee, Ae = self._x
         dp, dv = self._delays
@@ -115,12 +109,8 @@ class NeckObserver(Fmi2Slave):
         acc = F - self.K2 * sv
         tf = physics.activation_tau("fortran", Ef, Af, self._vf, self.tau_act, self.tau_deact)
         te = physics.activation_tau("fortran", Ee, Ae, self._ve, self.tau_act, self.tau_deact)
-        try:
-            dp.step(phi, h)
-            dv.step(w, h)
-        except ValueError as err:
-            self.log(f"t = {current_time!r} s: {err}", Fmi2Status.error)
-            return False
+        dp.step(phi, h)
+        dv.step(w, h)
         self._x = [phi + h * (w - self.K1 * sp), w + h * acc,
                    Ef + h * (self.u_flex - Ef) / self.tau_e, Af + h * (Ef - Af) / tf,
                    Ee + h * (self.u_ext - Ee) / self.tau_e, Ae + h * (Ee - Ae) / te]

@@ -2,11 +2,10 @@
 import math
 
 from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
-from plant_src.fmi_interface import (Var, annotate, check_inputs, check_step, declare,
-                                     restore, snapshot)
+from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+                                     step_guard)
 
 
 class SMCController(Fmi2Slave):
@@ -54,6 +53,8 @@ class SMCController(Fmi2Slave):
     INPUTS = ("phi", "phi_dot", "phi_ddot", "phi_ref", "phi_ref_dot", "phi_ref_ddot",
               "phi_ref_dddot")
     STATE = ()
+    POSITIVE = ("lam", "K", "c3", "tau_e")
+    NONNEGATIVE = ("Phi",)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -62,18 +63,12 @@ class SMCController(Fmi2Slave):
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
+    @init_guard
     def exit_initialization_mode(self):
-        for name in ("lam", "K", "c3", "tau_e"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"parameter {name} = {getattr(self, name)!r}: expected > 0")
-        if not self.Phi >= 0.0:
-            raise ValueError(f"parameter Phi = {self.Phi!r}: expected >= 0 (0 = sign)")
+        pass
 
+    @step_guard
     def do_step(self, current_time, step_size):
-        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
-        if problem:
-            self.log(problem, Fmi2Status.error)
-            return False
         lam, Phi, tau = self.lam, self.Phi, self.tau_e
         e1 = self.phi - self.phi_ref
         e2 = self.phi_dot - self.phi_ref_dot

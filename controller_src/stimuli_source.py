@@ -13,10 +13,9 @@ import math
 import os
 
 from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
-from plant_src.fmi_interface import Var, annotate, check_step, declare, restore, snapshot
+from plant_src.fmi_interface import Var, annotate, declare, init_guard, restore, snapshot, step_guard
 
 CSV_NAME = "stimuli.csv"
 
@@ -114,6 +113,7 @@ class Stimuli(Fmi2Slave):
     scenario for their meaning), plus nothing else."""
 
     description = "Piecewise-linear stimuli from resources/stimuli.csv"
+    INPUTS = ()
     author = "headneck"
     version = "0.1"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
@@ -134,14 +134,12 @@ class Stimuli(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._start = start_time
 
+    @init_guard
     def exit_initialization_mode(self):
         self._publish(self._start)
 
+    @step_guard
     def do_step(self, current_time, step_size):
-        problem = check_step(self, current_time, step_size)
-        if problem:
-            self.log(problem, Fmi2Status.error)
-            return False
         self._publish(grid_time(self._start, current_time, step_size))
         return True
 

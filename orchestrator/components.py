@@ -9,6 +9,7 @@ pre-allocated ctypes arrays.  In-process mode runs exactly the Python calls
 pythonfmu's C layer makes (``set_real``, ``do_step``, ``get_real``), so both
 modes give the same floats.
 """
+import atexit
 import ctypes
 import importlib
 from pathlib import Path
@@ -48,10 +49,35 @@ def check_fmu(path):
     return md
 
 
+_UNZIPPED = {}
+
+
+def unzipped(path):
+    """Extract an FMU once per process and content (cached).
+
+    pythonfmu libraries must never be unloaded while the interpreter lives
+    (objects they created outlive them), so each FMU's library is loaded once,
+    from one folder, and kept; the folders go when the process exits.
+    """
+    path = Path(path).resolve()
+    st = path.stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _UNZIPPED:
+        target = tempfile.mkdtemp(prefix=f"headneck_{path.stem}_")
+        _UNZIPPED[key] = extract(str(path), target)
+    return _UNZIPPED[key]
+
+
+@atexit.register
+def _cleanup():
+    for d in _UNZIPPED.values():
+        shutil.rmtree(d, ignore_errors=True)
+
+
 class FmiComponent:
     """An FMU instance driven through direct ctypes calls."""
 
-    def __init__(self, name, path, unzip_dir=None):
+    def __init__(self, name, path):
         self.name = name
         self.path = Path(path)
         self.md = check_fmu(path)
@@ -59,8 +85,7 @@ class FmiComponent:
                           for v in self.md.modelVariables}
         self.model_name = self.md.modelName
         self.messages = []
-        self._unzip = unzip_dir or extract(str(path))
-        self._owns_unzip = unzip_dir is None
+        self._unzip = unzipped(path)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
@@ -96,7 +121,11 @@ class FmiComponent:
         self._call("enterInitializationMode", self.fmu.enterInitializationMode)
 
     def exit_init(self):
+        n = len(self.messages)
         self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+        refused = [m for s, m in self.messages[n:] if s in ("Error", "Fatal")]
+        if refused:
+            raise ComponentError(f"{self.name}: {'; '.join(refused)}")
 
     def set_values(self, values):
         """Set typed values by name (parameters, input start values)."""
@@ -133,16 +162,14 @@ class FmiComponent:
         self.fmu.setFMUstate(state)
 
     def close(self):
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass
-        try:
-            self.fmu.freeInstance()
-        except Exception:
-            pass
-        if self._owns_unzip:
-            shutil.rmtree(self._unzip, ignore_errors=True)
+        # after fmi2Fatal only fmi2FreeInstance is allowed (pythonfmu crashes on terminate)
+        if not any(s == "Fatal" for s, _ in self.messages):
+            try:
+                self.fmu.terminate()
+            except Exception:
+                pass
+        # fmi2FreeInstance only: fmpy's freeInstance() would also unload the library
+        self.fmu.fmi2FreeInstance(self.fmu.component)
 
 
 class InProcessComponent:
@@ -199,7 +226,11 @@ class InProcessComponent:
         self._call("enter_initialization_mode", self.slave.enter_initialization_mode)
 
     def exit_init(self):
+        n = len(self.messages)
         self._call("exit_initialization_mode", self.slave.exit_initialization_mode)
+        refused = [m for s, m in self.messages[n:] if s in ("Error", "Fatal")]
+        if refused:
+            raise ComponentError(f"{self.name}: {'; '.join(refused)}")
 
     def set_values(self, values):
         for name, value in values.items():

@@ -9,6 +9,7 @@ pythonfmu generates (called from the slave's ``to_xml`` at build time).
 Standard library only: this module is bundled into every FMU.
 """
 from dataclasses import dataclass
+import functools
 import math
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
@@ -115,6 +116,71 @@ def annotate(root, interface):
     return root
 
 
+def parameter_problem(slave):
+    """First problem with a slave's parameters (choices, POSITIVE, NONNEGATIVE), or None."""
+    for v in slave.INTERFACE:
+        if v.choices and getattr(slave, v.name) not in v.choices:
+            return (f"parameter {v.name} = {getattr(slave, v.name)!r}: expected one of "
+                    f"{list(v.choices)}")
+    for name in getattr(slave, "POSITIVE", ()):
+        value = getattr(slave, name)
+        if not (value > 0.0 and math.isfinite(value)):
+            return f"parameter {name} = {value!r}: expected a finite value > 0"
+    for name in getattr(slave, "NONNEGATIVE", ()):
+        value = getattr(slave, name)
+        if not (value >= 0.0 and math.isfinite(value)):
+            return f"parameter {name} = {value!r}: expected a finite value >= 0"
+    return None
+
+
+# pythonfmu turns a Python exception into fmi2Fatal and leaves the GIL state
+# unbalanced (later calls crash the host), so slave methods never raise:
+# problems are logged as fmi2Error and refuse the step.
+def init_guard(fn):
+    """Decorate exit_initialization_mode: check parameters, log instead of raising.
+
+    A refused initialisation makes every later doStep fail with the reason.
+    """
+    from pythonfmu.enums import Fmi2Status
+
+    @functools.wraps(fn)
+    def exit_initialization_mode(self):
+        self._invalid = parameter_problem(self)
+        if self._invalid is None:
+            try:
+                fn(self)
+            except Exception as err:       # noqa: BLE001 -- must not reach pythonfmu
+                self._invalid = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+        if self._invalid is not None:
+            self.log(f"initialisation refused: {self._invalid}", Fmi2Status.error)
+
+    return exit_initialization_mode
+
+
+def step_guard(fn):
+    """Decorate do_step: refuse bad steps and non-finite inputs, never raise."""
+    from pythonfmu.enums import Fmi2Status
+
+    @functools.wraps(fn)
+    def do_step(self, current_time, step_size):
+        problem = getattr(self, "_invalid", None)
+        if problem is not None:
+            problem = f"not initialised ({problem})"
+        else:
+            problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
+        if problem is None:
+            try:
+                if fn(self, current_time, step_size):
+                    return True
+                return False           # the step logged its own reason
+            except Exception as err:   # noqa: BLE001 -- must not reach pythonfmu
+                problem = f"t = {current_time!r} s: {type(err).__name__}: {err}"
+        self.log(problem, Fmi2Status.error)
+        return False
+
+    return do_step
+
+
 def check_inputs(slave, names):
     """Return an error message naming the first non-finite input, or None."""
     for name in names:
@@ -122,13 +188,6 @@ def check_inputs(slave, names):
         if not math.isfinite(value):
             return f"input {name} = {value!r} is not finite; step refused"
     return None
-
-
-def check_choice(slave, var):
-    """Raise ValueError if a String parameter is not one of its choices."""
-    value = getattr(slave, var.name)
-    if value not in var.choices:
-        raise ValueError(f"parameter {var.name} = {value!r}: expected one of {list(var.choices)}")
 
 
 def check_step(slave, current_time, step_size):

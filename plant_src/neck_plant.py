@@ -11,8 +11,8 @@ from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
 from plant_src import physics
-from plant_src.fmi_interface import (Var, annotate, check_choice, check_inputs,
-                                     check_step, declare, restore, snapshot)
+from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+                                     step_guard)
 
 _D = physics.PlantParameters()
 
@@ -89,6 +89,7 @@ class NeckPlant(Fmi2Slave):
     INPUTS = ("u_flex", "u_ext", "a_T1_x", "a_T1_z", "T_ext")
     POSITIVE = ("m_head", "I_head", "m_neck", "I_neck", "neck_length", "Fmax_flex", "Fmax_ext",
                 "L0_flex", "L0_ext", "vmax", "tau_e", "tau_act", "tau_deact", "max_substep")
+    NONNEGATIVE = ("joint_damping", "joint_c", "act_flex0", "act_ext0", "g")
     STATE = ("_y", "_clip_warned")
 
     def __init__(self, **kwargs):
@@ -102,27 +103,15 @@ class NeckPlant(Fmi2Slave):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     # --- FMI life cycle ---------------------------------------------------
+    @init_guard
     def exit_initialization_mode(self):
-        for v in self.INTERFACE:
-            if v.choices:
-                check_choice(self, v)
-        for name in self.POSITIVE:
-            value = getattr(self, name)
-            if not (value > 0.0 and math.isfinite(value)):
-                raise ValueError(f"parameter {name} = {value!r}: expected a finite value > 0")
-        for name in ("joint_damping", "joint_c", "act_flex0", "act_ext0"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"parameter {name} = {getattr(self, name)!r}: expected >= 0")
         self._build()
         self._y = (self.phi0, self.phi_dot0, self.act_flex0, self.act_flex0,
                    self.act_ext0, self.act_ext0)
         self._publish(self._inputs())
 
+    @step_guard
     def do_step(self, current_time, step_size):
-        problem = check_step(self, current_time, step_size) or check_inputs(self, self.INPUTS)
-        if problem:
-            self.log(problem, Fmi2Status.error)
-            return False
         inputs = self._inputs()
         n = max(1, math.ceil(step_size / self.max_substep - 1e-9))
         h = step_size / n

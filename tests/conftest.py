@@ -1,0 +1,96 @@
+"""Shared fixtures: the built FMUs and a small fmpy stepping helper."""
+import ctypes
+from pathlib import Path
+
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+
+from orchestrator import build
+from orchestrator.components import unzipped
+
+
+@pytest.fixture(scope="session")
+def fmus():
+    """Build every FMU (idempotent) and return {name: path}."""
+    paths = build.build_all(log=lambda *a: None)
+    return {p.stem: p for p in paths}
+
+
+class Stepper:
+    """One FMU instance through fmpy: set parameters, then step with inputs."""
+
+    def __init__(self, path, params=None, inputs0=None, start=0.0):
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.unzip = unzipped(path)
+        self.messages = []
+        self._cb = fmi2CallbackFunctions()
+        self._logger = fmi2CallbackLoggerTYPE(
+            lambda env, inst, status, cat, msg: self.messages.append((status, msg.decode())))
+        self._cb.logger = self._logger
+        self._cb.allocateMemory = defaultCallbacks.allocateMemory
+        self._cb.freeMemory = defaultCallbacks.freeMemory
+        from fmpy.logging import addLoggerProxy
+        addLoggerProxy(ctypes.byref(self._cb))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=Path(path).stem)
+        self.fmu.instantiate(callbacks=self._cb, loggingOn=True)
+        self.fmu.setupExperiment(startTime=start)
+        self.fmu.enterInitializationMode()
+        self.set(params or {})
+        self.set(inputs0 or {})
+        self.status = None
+        self.t = start
+
+    def set(self, values):
+        for name, value in values.items():
+            typ = self.types[name]
+            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                      "String": self.fmu.setString, "Boolean": self.fmu.setBoolean}[typ]
+            setter([self.vr[name]], [value])
+
+    def init(self):
+        self.fmu.exitInitializationMode()
+        return self
+
+    def get(self, *names):
+        vals = self.fmu.getReal([self.vr[n] for n in names])
+        return vals[0] if len(names) == 1 else vals
+
+    def step(self, h, inputs=None):
+        """One doStep from self.t; returns the raw fmi2Status (0 = OK)."""
+        if inputs:
+            self.set(inputs)
+        f = self.fmu._functions["fmi2DoStep"]
+        status = f(self.fmu.component, self.t, h, 1)
+        if status <= 1:
+            self.t += h
+        return status
+
+    def errors(self):
+        return " | ".join(m for s, m in self.messages if s >= 2)
+
+    def close(self):
+        # after fmi2Fatal only fmi2FreeInstance is allowed (pythonfmu crashes on terminate)
+        if not any(st == 4 for st, _ in self.messages):
+            self.fmu.terminate()
+        # not fmpy's freeInstance(): it also dlcloses the pythonfmu library while the
+        # interpreter still holds objects it created (a later segfault)
+        self.fmu.fmi2FreeInstance(self.fmu.component)
+
+
+@pytest.fixture
+def stepper():
+    made = []
+
+    def make(path, params=None, inputs0=None):
+        s = Stepper(path, params, inputs0)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
