@@ -8,9 +8,14 @@ Three ways to write the 25 ms delay (model-spec §5.3):
 * ``transport``: an exact pure delay from a ring buffer, linear interpolation
   between samples.
 
-The rational filters are discretised exactly for inputs held over a step
-(zero-order hold, matrix exponential computed here in pure Python), so the
-step response of ``lag2`` is exact at the sample times whatever the step.
+``lag2`` (no direct feed-through) is discretised exactly for an input held
+over a step (zero-order hold, matrix exponential computed here in pure
+Python): its step response is exact at the sample times whatever the step.
+``pade`` has a direct feed-through, which a zero-order hold samples with a
+bias of order ω·h in magnitude; it is integrated with the trapezoidal rule
+instead (= Tustin), which keeps it an exact all-pass (|H| = 1 at every
+frequency) at the price of one step of extra latency (output at t + h is
+the filter's value at t).
 
 Timing convention (FMI co-simulation): the input set before a step from t to
 t + h is the sample at t; after the step the output is the value at t + h.
@@ -78,6 +83,31 @@ def pade_model(delay, order):
     return A, B, C, D
 
 
+def _solve(A, b):
+    """x with A x = b (Gaussian elimination with partial pivoting, n ≤ 10)."""
+    n = len(A)
+    m = [list(A[i]) + [b[i]] for i in range(n)]
+    for col in range(n):
+        piv = max(range(col, n), key=lambda r: abs(m[r][col]))
+        m[col], m[piv] = m[piv], m[col]
+        for r in range(n):
+            if r != col and m[r][col] != 0.0:
+                f = m[r][col] / m[col][col]
+                m[r] = [a - f * c for a, c in zip(m[r], m[col])]
+    return [m[i][n] / m[i][i] for i in range(n)]
+
+
+def trapezoid(A, B, h):
+    """Trapezoidal rule: x_n = P x_(n-1) + Q (u_(n-1) + u_n)."""
+    n = len(A)
+    left = [[float(i == j) - 0.5 * h * A[i][j] for j in range(n)] for i in range(n)]
+    right = [[float(i == j) + 0.5 * h * A[i][j] for j in range(n)] for i in range(n)]
+    cols = [_solve(left, [right[i][j] for i in range(n)]) for j in range(n)]
+    P = [[cols[j][i] for j in range(n)] for i in range(n)]
+    Q = _solve(left, [0.5 * h * b for b in B])
+    return P, Q
+
+
 def zoh(A, B, h):
     """Exact discretisation for an input held over h: x ← Ad x + Bd u."""
     n = len(A)
@@ -111,6 +141,7 @@ class Delay:
         self.x = []
         self.buf = []
         self.pos = 0
+        self.u_prev = 0.0
 
     def reset(self, u0):
         self.y = u0
@@ -122,28 +153,14 @@ class Delay:
             self.buf = []
             return
         A, B, C, D = self._model()
-        # steady state for a constant input u0: x = −A⁻¹ B u0; for both models
-        # the first state is the output and DC gain is 1.
-        self.x = self._steady_state(A, B, C, D, u0)
+        # steady state for a constant input u0: A x = −B u0 (DC gain 1)
+        self.x = _solve(A, [-b * u0 for b in B])
+        self.u_prev = u0
 
     def _model(self):
         if self.method == "lag2":
             return lag2_model(self.delay)
         return pade_model(self.delay, self.order)
-
-    @staticmethod
-    def _steady_state(A, B, C, D, u0):
-        n = len(A)
-        # solve A x = −B u0 by Gaussian elimination (n ≤ 10)
-        m = [list(A[i]) + [-B[i] * u0] for i in range(n)]
-        for col in range(n):
-            piv = max(range(col, n), key=lambda r: abs(m[r][col]))
-            m[col], m[piv] = m[piv], m[col]
-            for r in range(n):
-                if r != col and m[r][col] != 0.0:
-                    f = m[r][col] / m[col][col]
-                    m[r] = [a - f * b for a, b in zip(m[r], m[col])]
-        return [m[i][n] / m[i][i] for i in range(n)]
 
     def _configure(self, h):
         if self.method == "transport":
@@ -162,7 +179,7 @@ class Delay:
             self.pos = 0
         else:
             A, B, C, D = self._model()
-            self.Ad, self.Bd = zoh(A, B, h)
+            self.Ad, self.Bd = zoh(A, B, h) if self.method == "lag2" else trapezoid(A, B, h)
             self.C, self.D = C, D
         self.h = h
 
@@ -185,17 +202,19 @@ class Delay:
                 self.y = a
             return self.y
         x, Ad, Bd = self.x, self.Ad, self.Bd
-        if len(x) == 2:       # lag2 and Padé(2): unrolled, this is the hot path
+        if self.method == "lag2":     # x(t+h) = Ad x(t) + Bd u(t); y = x0 (hot path, unrolled)
             x0 = Ad[0][0] * x[0] + Ad[0][1] * x[1] + Bd[0] * u
             x1 = Ad[1][0] * x[0] + Ad[1][1] * x[1] + Bd[1] * u
-            self.x = x = [x0, x1]
-            self.y = self.C[0] * x0 + self.C[1] * x1 + self.D * u
-        else:
-            self.x = x = [sum(a * xi for a, xi in zip(row, x)) + b * u for row, b in zip(Ad, Bd)]
-            self.y = sum(c * xi for c, xi in zip(self.C, x)) + self.D * u
+            self.x = [x0, x1]
+            self.y = x0
+            return x0
+        v = self.u_prev + u            # trapezoid: x(t) from x(t-h), u(t-h), u(t)
+        self.x = x = [sum(a * xi for a, xi in zip(row, x)) + b * v for row, b in zip(Ad, Bd)]
+        self.u_prev = u
+        self.y = sum(c * xi for c, xi in zip(self.C, x)) + self.D * u
         return self.y
 
-    STATE = ("h", "y", "x", "buf", "pos", "_u0", "_i0", "_frac")
+    STATE = ("h", "y", "x", "u_prev", "buf", "pos", "_u0", "_i0", "_frac")
 
     def get_state(self):
         return {k: (list(v) if isinstance(v, list) else v)
