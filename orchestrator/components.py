@@ -50,6 +50,37 @@ def check_fmu(path):
 
 
 _UNZIPPED = {}
+_LOGS = {}          # componentEnvironment -> message list of that instance
+
+
+def _dispatch(env, instance, status, category, message):
+    target = _LOGS.get(env or 0)
+    if target is not None:
+        target.append((STATUS[status] if 0 <= status < 6 else str(status),
+                       message.decode("utf-8", "replace") if message else ""))
+
+
+# fmpy's varargs logger proxy keeps ONE Python logger for the whole process, so
+# every instance gets this same dispatcher and its own componentEnvironment key.
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+
+
+def fmi_callbacks(messages):
+    """fmi2CallbackFunctions whose log messages are appended to ``messages``
+    as (status name, text)."""
+    key = len(_LOGS) + 1
+    _LOGS[key] = messages
+    cb = fmi2CallbackFunctions()
+    cb.logger = _LOGGER
+    cb.allocateMemory = defaultCallbacks.allocateMemory
+    cb.freeMemory = defaultCallbacks.freeMemory
+    cb.componentEnvironment = key
+    try:
+        from fmpy.logging import addLoggerProxy
+        addLoggerProxy(ctypes.byref(cb))
+    except Exception:        # no proxy: messages arrive unformatted, still readable
+        pass
+    return cb
 
 
 def unzipped(path):
@@ -89,21 +120,8 @@ class FmiComponent:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
-        self._callbacks = fmi2CallbackFunctions()
-        self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks.logger = self._logger
-        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
-        self._callbacks.freeMemory = defaultCallbacks.freeMemory
-        try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(self._callbacks))
-        except Exception:        # older fmpy: messages arrive unformatted, still readable
-            pass
+        self._callbacks = fmi_callbacks(self.messages)
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
-
-    def _log(self, env, instance, status, category, message):
-        self.messages.append((STATUS[status] if 0 <= status < 6 else str(status),
-                              message.decode("utf-8", "replace") if message else ""))
 
     def _call(self, what, fn, *args):
         try:

@@ -1,13 +1,12 @@
 """Shared fixtures: the built FMUs and a small fmpy stepping helper."""
-import ctypes
 from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+from fmpy.fmi2 import FMU2Slave
 
 from orchestrator import build
-from orchestrator.components import unzipped
+from orchestrator.components import STATUS, fmi_callbacks, unzipped
 
 
 @pytest.fixture(scope="session")
@@ -25,15 +24,8 @@ class Stepper:
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
         self.unzip = unzipped(path)
-        self.messages = []
-        self._cb = fmi2CallbackFunctions()
-        self._logger = fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: self.messages.append((status, msg.decode())))
-        self._cb.logger = self._logger
-        self._cb.allocateMemory = defaultCallbacks.allocateMemory
-        self._cb.freeMemory = defaultCallbacks.freeMemory
-        from fmpy.logging import addLoggerProxy
-        addLoggerProxy(ctypes.byref(self._cb))
+        self.messages = []        # (status name, text), see orchestrator.components
+        self._cb = fmi_callbacks(self.messages)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=Path(path).stem)
@@ -71,11 +63,11 @@ class Stepper:
         return status
 
     def errors(self):
-        return " | ".join(m for s, m in self.messages if s >= 2)
+        return " | ".join(m for s, m in self.messages if s in STATUS[2:])
 
     def close(self):
         # after fmi2Fatal only fmi2FreeInstance is allowed (pythonfmu crashes on terminate)
-        if not any(st == 4 for st, _ in self.messages):
+        if not any(st == "Fatal" for st, _ in self.messages):
             self.fmu.terminate()
         # not fmpy's freeInstance(): it also dlcloses the pythonfmu library while the
         # interpreter still holds objects it created (a later segfault)

@@ -148,6 +148,6 @@ def test_excitation_outside_range_is_clipped_with_one_warning(stepper, fmus):
     s = stepper(fmus["NeckPlant"], None, {"u_flex": 1.7}).init()
     for _ in range(100):
         assert s.step(5e-5) <= 1
-    warnings = [m for st, m in s.messages if st == 1]
+    warnings = [m for st, m in s.messages if st == "Warning"]
     assert len(warnings) == 1 and "u_flex" in warnings[0]
     assert s.get("E_flex") == pytest.approx(1 - math.exp(-100 * 5e-5 / 0.045), rel=1e-9)
