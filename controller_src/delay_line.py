@@ -3,6 +3,7 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
+from plant_src import fmi_interface
 from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
                                      step_guard)
 
@@ -37,6 +38,9 @@ class DelayLine(Fmi2Slave):
         super().__init__(**kwargs)
         declare(self, self.INTERFACE)
         self._channels = ()
+
+    get_real = fmi_interface.get_real
+    set_real = fmi_interface.set_real
 
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)

@@ -7,6 +7,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
 from plant_src import physics
+from plant_src import fmi_interface
 from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
                                      step_guard)
 
@@ -75,6 +76,9 @@ class NeckObserver(Fmi2Slave):
         self._x = [0.0] * 6           # φ^, ω^, E_f, A_f, E_e, A_e
         self._F = self._vf = self._ve = 0.0
         self._delays = ()
+
+    get_real = fmi_interface.get_real
+    set_real = fmi_interface.set_real
 
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)

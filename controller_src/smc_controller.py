@@ -4,6 +4,7 @@ import math
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 
+from plant_src import fmi_interface
 from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
                                      step_guard)
 
@@ -59,6 +60,9 @@ class SMCController(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         declare(self, self.INTERFACE)
+
+    get_real = fmi_interface.get_real
+    set_real = fmi_interface.set_real
 
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)

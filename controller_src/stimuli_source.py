@@ -15,6 +15,7 @@ import os
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 
+from plant_src import fmi_interface
 from plant_src.fmi_interface import Var, annotate, declare, init_guard, restore, snapshot, step_guard
 
 CSV_NAME = "stimuli.csv"
@@ -127,6 +128,9 @@ class Stimuli(Fmi2Slave):
                                for i, n in enumerate(self._names))
         declare(self, self.INTERFACE)
         self._start = 0.0
+
+    get_real = fmi_interface.get_real
+    set_real = fmi_interface.set_real
 
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)

@@ -6,8 +6,13 @@ on the 2-vCPU project machine: fmi mode <= 1.0 s per simulated second
 per step.  Timings on a VM scatter by ±25 %: the best of several runs counts.
 """
 import argparse
+import ctypes
+import time
 
-from . import runner
+from . import build, runner
+from .components import FmiComponent
+from .scenario import SYSTEM_DIR
+from .ssp import read_ssd
 
 
 def best_run(mode, repeats, stop):
@@ -18,7 +23,40 @@ def best_run(mode, repeats, stop):
     return best, r.steps
 
 
+def component_costs(steps=20000, h=5e-5):
+    """µs per fmi2DoStep and per set+doStep+get of each FMU alone, wired as in the closed loop."""
+    system = read_ssd(SYSTEM_DIR / "closed_loop.ssd")
+    out = {}
+    for name, comp in system.components.items():
+        c = FmiComponent(name, comp.source)
+        ins = [con.end_connector for con in system.connections if con.end == name]
+        outs = sorted({con.start_connector for con in system.connections if con.start == name})
+        vin = (ctypes.c_uint * len(ins))(*[c.variables[v][0] for v in ins])
+        vout = (ctypes.c_uint * len(outs))(*[c.variables[v][0] for v in outs])
+        xin, xout = (ctypes.c_double * len(ins))(), (ctypes.c_double * len(outs))()
+        set_inputs, do_step, get_outputs = c.bind(vin, xin, vout, xout)
+        c.setup(0.0, None)
+        c.enter_init()
+        c.set_values(comp.parameters)
+        c.exit_init()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            do_step(k * h, h)
+        t1 = time.perf_counter()
+        for k in range(steps):
+            set_inputs()
+            do_step((steps + k) * h, h)
+            get_outputs()
+        t2 = time.perf_counter()
+        out[c.model_name] = ((t1 - t0) / steps * 1e6, (t2 - t1) / steps * 1e6)
+        c.close()
+    return out
+
+
 def main(repeats=3, stop=1.0):
+    print("per FMU, alone (fmi2DoStep only / set + doStep + get), µs:")
+    for model, (step_only, full) in component_costs().items():
+        print(f"{model:>14}: {step_only:6.1f} / {full:6.1f}")
     results = {}
     for mode in ("fmi", "inprocess"):
         wall, steps = best_run(mode, repeats, stop)

@@ -201,12 +201,14 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         inputs[comp].append(var)
     if record is None:
         record = [f"{c}.{v}" for c in order for v in outputs[c]]
+    # outputs only recorded are read at the recording instants, not every step
+    recorded = {n: [] for n in order}
     for name in record:
         comp, _, var = name.partition(".")
         if comp not in comps or var not in comps[comp].variables:
             raise ConfigurationError(f"record {name!r}: no such variable in system {system.name}")
         if comps[comp].variables[var][1] == "output" and var not in outputs[comp]:
-            outputs[comp].append(var)
+            recorded[comp].append(var)
         elif comps[comp].variables[var][1] == "input" and var not in inputs[comp]:
             raise ConfigurationError(f"record {name!r}: an input that is neither connected nor "
                                      "stimulated has no signal to record")
@@ -224,6 +226,14 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         vrs_out = (ctypes.c_uint * len(outputs[n]))(*[c.variables[v][0] for v in outputs[n]])
         arrays[n] = (vrs_in, (ctypes.c_double * len(inputs[n]))(),
                      vrs_out, (ctypes.c_double * len(outputs[n]))())
+    rec_arrays, rec_getters = {}, []
+    for n in order:
+        if recorded[n]:
+            c = comps[n]
+            vrs = (ctypes.c_uint * len(recorded[n]))(*[c.variables[v][0] for v in recorded[n]])
+            vals = (ctypes.c_double * len(recorded[n]))()
+            rec_arrays[n] = vals
+            rec_getters.append((n, c.bind((ctypes.c_uint * 0)(), (ctypes.c_double * 0)(), vrs, vals)[2]))
     times = [start + k * step for k in range(n_steps + 1)]
     plan = []
     for n in order:
@@ -245,6 +255,8 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         comp, _, var = name.partition(".")
         if var in outputs[comp]:
             sources.append((arrays[comp][3], outputs[comp].index(var)))
+        elif var in recorded[comp]:
+            sources.append((rec_arrays[comp], recorded[comp].index(var)))
         else:
             sources.append((arrays[comp][1], inputs[comp].index(var)))
     limit_checks = [(record.index(name), lo, hi, name) for name, (lo, hi) in limits.items()]
@@ -268,6 +280,9 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
 
     def write_row(t):
         nonlocal filled
+        for n, get in rec_getters:
+            if get() > 1:
+                raise fail(t, n, f"reading recorded outputs: {comps[n].last_message()}")
         row = buf[filled]
         row[0] = t
         for j, (arr, k) in enumerate(sources, 1):

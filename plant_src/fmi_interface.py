@@ -11,6 +11,7 @@ Standard library only: this module is bundled into every FMU.
 from dataclasses import dataclass
 import functools
 import math
+import operator
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
 from pythonfmu.variables import Integer, Real, String
@@ -68,7 +69,8 @@ def declare(slave, interface):
             raise ValueError(f"{v.name}: causality {v.causality!r} not in {sorted(_CAUSALITY)}")
         if v.kind == "Real" and v.unit not in UNITS:
             raise ValueError(f"{v.name}: unit {v.unit!r} has no definition in UNITS")
-        setattr(slave, v.name, v.start)
+        if not _derived(slave, v.name):
+            setattr(slave, v.name, v.start)
         causality = _CAUSALITY[v.causality]
         kwargs = {"causality": causality, "description": v.description}
         if v.causality == "input":
@@ -85,6 +87,31 @@ def declare(slave, interface):
             kwargs["initial"] = Fmi2Initial.exact
         cls = {"Real": Real, "Integer": Integer, "String": String}[v.kind]
         slave.register_variable(cls(v.name, **kwargs))
+    slave._reals = {vr: var.name for vr, var in slave.vars.items() if isinstance(var, Real)}
+    slave._input_values = operator.attrgetter(*slave.INPUTS) if slave.INPUTS else (lambda s: ())
+
+
+# pythonfmu's get_real/set_real look up a lambda per variable and check its type
+# on every call; these do one dict lookup and one getattr/setattr (the hot path:
+# one call of each per component per 0.05 ms step).  Slaves install them as
+# ``get_real = fmi_interface.get_real``.
+def get_real(slave, vrs):
+    """Values of Real variables by value reference (pythonfmu's get_real)."""
+    reals = slave._reals
+    try:
+        return [float(getattr(slave, reals[vr])) for vr in vrs]
+    except KeyError as err:
+        raise TypeError(f"Variable with valueReference={err.args[0]} is not of type Real!") from None
+
+
+def set_real(slave, vrs, values):
+    """Set Real variables by value reference (pythonfmu's set_real)."""
+    reals = slave._reals
+    try:
+        for vr, value in zip(vrs, values):
+            setattr(slave, reals[vr], value)
+    except KeyError as err:
+        raise TypeError(f"Variable with valueReference={err.args[0]} is not of type Real!") from None
 
 
 def annotate(root, interface):
@@ -183,8 +210,12 @@ def step_guard(fn):
 
 def check_inputs(slave, names):
     """Return an error message naming the first non-finite input, or None."""
-    for name in names:
-        value = getattr(slave, name)
+    values = slave._input_values(slave)
+    if len(names) == 1:
+        values = (values,)
+    if math.isfinite(sum(values)):        # fast path; an overflowing sum falls through
+        return None
+    for name, value in zip(names, values):
         if not math.isfinite(value):
             return f"input {name} = {value!r} is not finite; step refused"
     return None
@@ -215,7 +246,13 @@ def snapshot(slave, interface, internals):
 def restore(slave, state):
     """Inverse of :func:`snapshot` (accepts its JSON round trip)."""
     for name, value in state.items():
-        setattr(slave, name, _plain(value))
+        if not _derived(slave, name):
+            setattr(slave, name, _plain(value))
+
+
+def _derived(slave, name):
+    """True for an output computed on demand (a property of the slave class)."""
+    return isinstance(getattr(type(slave), name, None), property)
 
 
 def _plain(value):

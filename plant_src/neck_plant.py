@@ -11,6 +11,7 @@ from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
 from plant_src import physics
+from plant_src import fmi_interface
 from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
                                      step_guard)
 
@@ -90,14 +91,19 @@ class NeckPlant(Fmi2Slave):
     POSITIVE = ("m_head", "I_head", "m_neck", "I_neck", "neck_length", "Fmax_flex", "Fmax_ext",
                 "L0_flex", "L0_ext", "vmax", "tau_e", "tau_act", "tau_deact", "max_substep")
     NONNEGATIVE = ("joint_damping", "joint_c", "act_flex0", "act_ext0", "g")
-    STATE = ("_y", "_clip_warned")
+    STATE = ("_y", "_clip_warned", "_held")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         declare(self, self.INTERFACE)
         self._y = (0.0,) * 6
         self._clip_warned = False
-        self._rhs = None
+        self._build()
+        self._held = (0.0, 0.0, 0.0, -self.g, 0.0)
+        self._sig = None
+
+    get_real = fmi_interface.get_real
+    set_real = fmi_interface.set_real
 
     def to_xml(self, model_options=None):
         return annotate(super().to_xml(model_options or {}), self.INTERFACE)
@@ -148,18 +154,33 @@ class NeckPlant(Fmi2Slave):
         return (u_f, u_e, a_x, a_z, self.T_ext)
 
     def _publish(self, inputs):
-        y = self._y
-        d = self._rhs(*y, *inputs)
-        (self.phi, self.phi_dot, self.E_flex, self.A_flex, self.E_ext, self.A_ext) = y
-        self.phi_ddot = d[1]
-        (self.F_flex, self.F_ext, self.L_flex, self.L_ext,
-         self.arm_flex, self.arm_ext, self.M_joint) = d[6:]
-        self.M_muscles = self.arm_flex * self.F_flex + self.arm_ext * self.F_ext
+        (self.phi, self.phi_dot, self.E_flex, self.A_flex, self.E_ext, self.A_ext) = self._y
+        self._held = inputs
+        self._sig = None
+
+    # Outputs that need the right-hand side at the new state are computed when a
+    # host reads them: a closed loop that reads only φ, φ̇ saves one rhs per step.
+    def _signals(self):
+        if self._sig is None:
+            self._sig = self._rhs(*self._y, *self._held)
+        return self._sig
+
+    phi_ddot = property(lambda self: self._signals()[1])
+    F_flex = property(lambda self: self._signals()[6])
+    F_ext = property(lambda self: self._signals()[7])
+    L_flex = property(lambda self: self._signals()[8])
+    L_ext = property(lambda self: self._signals()[9])
+    arm_flex = property(lambda self: self._signals()[10])
+    arm_ext = property(lambda self: self._signals()[11])
+    M_joint = property(lambda self: self._signals()[12])
+    M_muscles = property(lambda self: self._signals()[10] * self._signals()[6]
+                         + self._signals()[11] * self._signals()[7])
 
     def _get_fmu_state(self):
         return snapshot(self, self.INTERFACE, self.STATE)
 
     def _set_fmu_state(self, state):
         restore(self, state)
-        self._y = tuple(self._y)
+        self._y, self._held = tuple(self._y), tuple(self._held)
         self._build()
+        self._sig = None

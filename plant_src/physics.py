@@ -171,9 +171,10 @@ def passive_force(L_r, fmax, c1=PE_C1, c2=PE_C2, slack=True):
     return fmax * c1 * (math.exp(c2 * (L_r - 1.0)) - 1.0)
 
 
-def muscle_force(A, L_r, v_r, fmax, c1=PE_C1, c2=PE_C2, slack=True):
+def muscle_force(A, L_r, v_r, fmax, c1=PE_C1, c2=PE_C2, slack=True, _fl=force_length,
+                 _fv=force_velocity, _pe=passive_force):
     """Total Hill force A·Fmax·FL·FV + F_PE [N] (model-spec §2.5)."""
-    return A * fmax * force_length(L_r) * force_velocity(v_r) + passive_force(L_r, fmax, c1, c2, slack)
+    return A * fmax * _fl(L_r) * _fv(v_r) + _pe(L_r, fmax, c1, c2, slack)
 
 
 # --- neural excitation and active state ---------------------------------------
@@ -260,21 +261,24 @@ def make_plant_rhs(p):
     inv_te = 1.0 / p.tau_e
     rule, t_act, t_deact = p.tau_rule, p.tau_act, p.tau_deact
 
-    def rhs(phi, w, Ef, Af, Ee, Ae, u_f, u_e, a_x, a_z, T_ext):
-        Lf, arm_f = muscle_path(phi, ofx, ofz, rfx, rfz, px, pz)
-        Le, arm_e = muscle_path(phi, oex, oez, rex, rez, px, pz)
+    # the module functions as default arguments: local lookups in the hot path
+    def rhs(phi, w, Ef, Af, Ee, Ae, u_f, u_e, a_x, a_z, T_ext, _path=muscle_path,
+            _force=muscle_force, _table=joint_table_moment, _field=field_moment,
+            _tau=activation_tau):
+        Lf, arm_f = _path(phi, ofx, ofz, rfx, rfz, px, pz)
+        Le, arm_e = _path(phi, oex, oez, rex, rez, px, pz)
         vf = -arm_f * w
         ve = -arm_e * w
-        Ff = muscle_force(Af, Lf * inv_L0f, vf * inv_vmax, fmf)
-        Fe = muscle_force(Ae, Le * inv_L0e, ve * inv_vmax, fme)
+        Ff = _force(Af, Lf * inv_L0f, vf * inv_vmax, fmf)
+        Fe = _force(Ae, Le * inv_L0e, ve * inv_vmax, fme)
         if table:
-            elastic = c_scale * joint_table_moment(phi)
+            elastic = c_scale * _table(phi)
         else:
             elastic = c * phi * abs(phi)
         M_joint = -elastic - b * w
-        M = field_moment(phi, S_x, S_z, a_x, a_z) + M_joint + arm_f * Ff + arm_e * Fe + T_ext
-        tf = activation_tau(rule, Ef, Af, vf, t_act, t_deact)
-        te = activation_tau(rule, Ee, Ae, ve, t_act, t_deact)
+        M = _field(phi, S_x, S_z, a_x, a_z) + M_joint + arm_f * Ff + arm_e * Fe + T_ext
+        tf = _tau(rule, Ef, Af, vf, t_act, t_deact)
+        te = _tau(rule, Ee, Ae, ve, t_act, t_deact)
         return (w, M * inv_I,
                 (u_f - Ef) * inv_te, (Ef - Af) / tf,
                 (u_e - Ee) * inv_te, (Ee - Ae) / te,
