@@ -86,8 +86,7 @@ def cmd_run(args):
     except SimulationError as err:
         progress.done()
         failed, result = err, err.result
-        from .scenario import load
-        scn = load(args.scenario)
+        scn = err.scenario
     progress.done()
     result.to_csv(out / "results.csv")
     plot_result(result, out / "results.png", title=f"{scn.name}: {scn.description}",
@@ -100,6 +99,16 @@ def cmd_run(args):
     for name, value, unit, spec in outcome.metrics:
         thesis = f"   [thesis: {spec['thesis']}]" if "thesis" in spec else ""
         print(f"  {name:<24} {value:10.4g} {unit}{thesis}")
+
+
+def cmd_export(args):
+    from .export import export
+    overrides = {k: _value(v) for k, v in _pairs(args.set, "--set").items()}
+    try:
+        path = export(args.scenario, args.out, overrides)
+    except ValueError as err:
+        raise SystemExit(f"headneck export: {err}")
+    print(f"wrote {path}")
 
 
 def cmd_bench(args):
@@ -121,7 +130,8 @@ def main(argv=None):
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("run", help="run a scenario: writes results.csv, results.png, prints metrics")
-    p.add_argument("scenario", help="scenario name (see `headneck list`) or path to a .toml file")
+    p.add_argument("scenario", help="scenario name (see `headneck list`), a .toml file or an "
+                   "exported .ssp archive")
     p.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
     p.add_argument("--step", type=float, help="communication step [s] (default 5e-5)")
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
@@ -136,6 +146,12 @@ def main(argv=None):
                    help="apply stimuli from the master (default) or through a Stimuli FMU")
     p.add_argument("--out", help="output folder (default out/SCENARIO)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("export", help="write a scenario as a self-contained SSP archive")
+    p.add_argument("scenario", help="scenario name or path to a .toml file")
+    p.add_argument("--out", required=True, help="archive to write, e.g. step.ssp")
+    p.add_argument("--set", action="append", metavar="C.P=V", help="override a parameter")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="time the closed loop in fmi and in-process mode")
     p.add_argument("--repeats", type=int, default=3, help="runs per mode; the best counts")

@@ -2,6 +2,7 @@
 from dataclasses import dataclass, replace
 import copy
 from pathlib import Path
+import shutil
 import tempfile
 
 from controller_src.stimuli_source import CSV_NAME, write_csv
@@ -61,6 +62,14 @@ def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides
     "fmu" carries them through a generated Stimuli FMU (as an exported system
     does).  Raises SimulationError with the partial result on failure.
     """
+    if not isinstance(scenario, Scenario) and str(scenario).endswith(".ssp"):
+        from .export import open_archive
+        scn, folder = open_archive(scenario)
+        try:
+            return run(scn, stop=stop, step=step, algorithm=algorithm, mode=mode,
+                       overrides=overrides, swaps=swaps, record=record, progress=progress)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
     scn = scenario if isinstance(scenario, Scenario) else load(scenario)
     if stop is not None or step is not None or algorithm is not None:
         scn = replace(scn, stop=stop if stop is not None else scn.stop,
@@ -75,13 +84,18 @@ def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides
     kwargs = dict(algorithm=scn.algorithm, mode=mode, parameters=params, swaps=swaps,
                   record=record, record_interval=scn.record_interval, limits=scn.limits,
                   progress=progress)
-    if stimuli_via == "fmu" and targets:
-        with tempfile.TemporaryDirectory(prefix="headneck_stimuli_") as tmp:
-            fmu = build_stimuli_fmu(scn, tmp)
-            result = simulate(with_stimuli_component(system, scn, fmu), scn.stop, scn.step, **kwargs)
-    elif stimuli_via in ("master", "fmu"):
-        stimuli = {t: (table, i) for i, t in enumerate(targets)}
-        result = simulate(system, scn.stop, scn.step, stimuli=stimuli, **kwargs)
-    else:
+    if stimuli_via not in ("master", "fmu"):
         raise ValueError(f"stimuli_via = {stimuli_via!r}: expected 'master' or 'fmu'")
+    try:
+        if stimuli_via == "fmu" and targets:
+            with tempfile.TemporaryDirectory(prefix="headneck_stimuli_") as tmp:
+                fmu = build_stimuli_fmu(scn, tmp)
+                result = simulate(with_stimuli_component(system, scn, fmu), scn.stop, scn.step,
+                                  **kwargs)
+        else:
+            stimuli = {t: (table, i) for i, t in enumerate(targets)}
+            result = simulate(system, scn.stop, scn.step, stimuli=stimuli, **kwargs)
+    except SimulationError as err:
+        err.scenario = scn          # so that a caller can still plot and label what was recorded
+        raise
     return Outcome(scn, result, evaluate_metrics(scn, result))

@@ -94,8 +94,11 @@ def available():
     return out
 
 
-def load(name):
-    """Load a scenario by name (shipped) or by path to a .toml file."""
+def load(name, stimuli=True):
+    """Load a scenario by name (shipped) or by path to a .toml file.
+
+    ``stimuli=False`` skips reading the stimuli (an exported archive carries them).
+    """
     p = Path(name)
     if p.suffix != ".toml":
         p = SCENARIO_DIR / f"{name}.toml"
@@ -116,7 +119,7 @@ def load(name):
         if key not in d:
             raise ValueError(f"{p}: missing key {key!r}")
     stimuli = {target: stimulus(spec, p.parent, f"{p.name}: stimulus {target}")
-               for target, spec in d.get("stimuli", {}).items()}
+               for target, spec in d.get("stimuli", {}).items()} if stimuli else {}
     for m in d.get("metrics", []):
         if m.get("kind") not in _metrics.KINDS:
             raise ValueError(f"{p}: metric {m.get('name')!r} kind {m.get('kind')!r}: expected one "

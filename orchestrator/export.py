@@ -1,0 +1,107 @@
+"""Export a scenario as a self-contained SSP archive (``headneck export``) and open one.
+
+The archive holds ``SystemStructure.ssd`` (components, connections, the
+scenario's parameter values as ParameterBindings, the master annotation),
+``resources/*.fmu`` (the FMUs it uses, a Stimuli FMU carrying the
+scenario's time signals), ``resources/scenario.toml`` (stop time, recorded
+signals and metrics for headneck) and ``README.txt``.
+"""
+import copy
+from dataclasses import replace
+from pathlib import Path
+import shutil
+import tempfile
+import zipfile
+
+from fmpy import read_model_description
+
+from .runner import build_stimuli_fmu, with_stimuli_component
+from .scenario import load, parameters_by_component
+from .ssp import write_ssd
+
+README = """{name}: {description}
+
+An SSP 1.0 archive exported by headneck (https://github.com/headneck): the one-pivot
+neuromuscular head-neck model as FMI 2.0 co-simulation FMUs built with pythonfmu.
+
+Contents
+  SystemStructure.ssd   components, connections, parameter values of this scenario
+  resources/*.fmu       the FMUs; "stimuli" carries the scenario's time signals
+  resources/scenario.toml  stop time ({stop} s), recorded signals and metrics (headneck)
+
+Run it
+  * headneck:  headneck run this.ssp            (Gauss-Seidel in the order stated in the
+               org.headneck.master annotation; --algorithm jacobi for the parallel master)
+  * libcosim:  CosimExecution.from_ssp_file("this.ssp", step_size=50_000)   # 0.05 ms in ns
+  * any SSP 1.0 importer with FMI 2.0 co-simulation support, fixed step 5e-5 s.
+
+The FMUs run Python inside the importing process: a Python 3 interpreter must be
+available (no third-party packages). A C/C++ host on Linux needs
+  LD_PRELOAD=<python libdir>/libpython3.X.so.1.0
+(libdir: python3 -c "import sysconfig; print(sysconfig.get_config_var('LIBDIR'))").
+"""
+
+
+def export(scenario, out, overrides=None):
+    """Write the SSP archive of ``scenario`` (name or path) to ``out``; returns its path."""
+    scn = load(scenario)
+    system = copy.deepcopy(scn.load_system())
+    out = Path(out)
+    params = dict(scn.parameters)
+    params.update(overrides or {})
+    with tempfile.TemporaryDirectory(prefix="headneck_export_") as tmp:
+        tmp = Path(tmp)
+        if scn.stimuli:
+            system = with_stimuli_component(system, scn, build_stimuli_fmu(scn, tmp / "stimuli"))
+        for comp, values in parameters_by_component(params).items():
+            if comp not in system.components:
+                raise ValueError(f"parameter {comp}.{next(iter(values))}: no component {comp!r}")
+            system.components[comp].parameters.update(values)
+        sources = {}
+        for name, comp in system.components.items():
+            if not comp.source.exists():
+                raise ValueError(f"{comp.source} does not exist: run `headneck build` first")
+            md = read_model_description(str(comp.source), validate=False)
+            kinds = {v.name: (v.causality, v.type) for v in md.modelVariables}
+            for pname in comp.parameters:
+                if pname not in kinds:
+                    raise ValueError(f"parameter {name}.{pname}: {comp.source.name} has no such variable")
+                comp.connectors.setdefault(pname, kinds[pname])
+            sources[name] = f"resources/{comp.source.name}"
+        write_ssd(system, tmp / "SystemStructure.ssd", sources)
+        (tmp / "README.txt").write_text(README.format(name=scn.name, description=scn.description,
+                                                      stop=scn.stop))
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+            z.write(tmp / "SystemStructure.ssd", "SystemStructure.ssd")
+            z.write(tmp / "README.txt", "README.txt")
+            z.write(scn.path, "resources/scenario.toml")
+            for name, comp in system.components.items():
+                arc = sources[name]
+                if arc not in z.namelist():
+                    z.write(comp.source, arc)
+    return out
+
+
+def open_archive(path):
+    """Extract an exported archive; returns (Scenario, folder).  The scenario's stimuli
+    are dropped: the archive's Stimuli FMU carries them.  Delete the folder when done."""
+    folder = Path(tempfile.mkdtemp(prefix="headneck_ssp_"))
+    try:
+        with zipfile.ZipFile(path) as z:
+            z.extractall(folder)
+    except (zipfile.BadZipFile, OSError) as err:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise ValueError(f"{path}: not an SSP archive ({err})") from None
+    ssd = folder / "SystemStructure.ssd"
+    if not ssd.exists():
+        shutil.rmtree(folder, ignore_errors=True)
+        raise ValueError(f"{path}: no SystemStructure.ssd at the top of the archive")
+    toml = folder / "resources" / "scenario.toml"
+    if toml.exists():
+        scn = load(str(toml), stimuli=False)
+    else:
+        from .scenario import Scenario
+        scn = Scenario(name=Path(path).stem, description="", system=str(ssd), stop=1.0)
+    scn = replace(scn, name=Path(path).stem, system=str(ssd), stimuli={}, parameters={},
+                  path=toml)
+    return scn, folder

@@ -1,0 +1,152 @@
+"""The FMUs outside headneck: validation, SSP export, libcosim, coexistence, FMU state."""
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from orchestrator import runner
+from orchestrator.export import export
+from orchestrator.master import simulate
+from orchestrator.scenario import SYSTEM_DIR, load
+from orchestrator.ssp import read_ssd
+
+FMU_NAMES = ["NeckPlant", "DelayLine", "NeckObserver", "SMCController"]
+
+
+@pytest.fixture(scope="module")
+def step_archive(fmus, tmp_path_factory):
+    return export("step", tmp_path_factory.mktemp("ssp") / "step.ssp")
+
+
+def _all_fmus(fmus, step_archive, tmp_path):
+    with zipfile.ZipFile(step_archive) as z:
+        z.extract("resources/Stimuli.fmu", tmp_path)
+    return dict(fmus, Stimuli=tmp_path / "resources" / "Stimuli.fmu")
+
+
+def test_every_fmu_validates_with_units_descriptions_and_a_default_experiment(fmus, step_archive,
+                                                                             tmp_path):
+    for name, path in _all_fmus(fmus, step_archive, tmp_path).items():
+        assert validate_fmu(str(path)) == [], name
+        with zipfile.ZipFile(path) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+        units = {u.get("name") for u in root.iter("Unit")}
+        for sv in root.iter("ScalarVariable"):
+            assert sv.get("description"), (name, sv.get("name"))
+            real = sv.find("Real")
+            if real is not None:
+                assert real.get("unit") in units, (name, sv.get("name"))
+            if sv.get("causality") in ("output", "parameter"):
+                assert sv.get("initial") == "exact"
+        assert float(root.find("DefaultExperiment").get("stepSize")) == 5e-5
+        cs = root.find("CoSimulation")
+        assert cs.get("canGetAndSetFMUstate") == "true" and cs.get("canSerializeFMUstate") == "true"
+
+
+def test_export_round_trip(fmus, step_archive):
+    with zipfile.ZipFile(step_archive) as z:
+        names = set(z.namelist())
+    assert {"SystemStructure.ssd", "README.txt", "resources/scenario.toml",
+            "resources/NeckPlant.fmu", "resources/Stimuli.fmu"} <= names
+    back = runner.run(str(step_archive), stop=0.2, record=["plant.phi", "controller.u"]).result
+    ref = runner.run("step", stop=0.2, record=["plant.phi", "controller.u"], stimuli_via="fmu").result
+    assert np.array_equal(back["plant.phi"], ref["plant.phi"])
+    assert np.array_equal(back["controller.u"], ref["controller.u"])
+
+
+def test_export_carries_overrides_as_parameter_bindings(fmus, tmp_path):
+    path = export("step", tmp_path / "k2.ssp", overrides={"observer.K2": 320.0})
+    with zipfile.ZipFile(path) as z:
+        z.extract("SystemStructure.ssd", tmp_path)
+    system = read_ssd(tmp_path / "SystemStructure.ssd")
+    assert system.components["observer"].parameters["K2"] == 320.0
+    assert system.order == ["plant", "delay", "observer", "controller", "stimuli"]
+
+
+def test_libcosim_runs_the_exported_closed_loop_like_headneck_jacobi(fmus, step_archive):
+    libcosim = pytest.importorskip("libcosimpy", reason="libcosimpy is not installed")
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    assert libcosim
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_ssp_file(str(step_archive), step_size=50_000)     # ns
+    idx = ex.slave_index_from_instance_name("plant")
+    vr = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}["phi"]
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    phi = []
+    for _ in range(300):                                   # 0.3 s, sampled every 1 ms
+        assert ex.step(20)
+        phi.append(obs.last_real_values(idx, [vr])[0])
+    ours = runner.run(str(step_archive), stop=0.3, algorithm="jacobi", record=["plant.phi"]).result
+    diff = np.abs(np.array(phi) - ours["plant.phi"][1:]).max()
+    assert diff < 1e-12
+    assert max(phi) > 0.3                                  # it really moved
+
+
+def test_two_instances_of_one_fmu_and_all_fmus_share_a_process(fmus):
+    # delayed_feedback holds two DelayLine instances (delay, delay_acc) beside plant and controller
+    r = simulate(read_ssd(SYSTEM_DIR / "delayed_feedback.ssd"), 0.05,
+                 record=["delay.y1", "delay_acc.y1", "plant.phi", "plant.phi_ddot"])
+    assert not np.array_equal(r["delay.y1"], r["delay_acc.y1"])
+    # each FMU ran its own bundled copy of the shared modules
+    bundles = {m.split(".")[0] for m in sys.modules if m.startswith("_hn_")}
+    assert {"_hn_neckplant", "_hn_delayline", "_hn_neckobserver", "_hn_smccontroller"} <= {
+        b.rsplit("_", 1)[0] for b in bundles}
+    # two plants with different parameters in one process stay independent
+    system = read_ssd(SYSTEM_DIR / "passive.ssd")
+    a = simulate(system, 0.3, record=["plant.phi"], parameters={"plant": {"phi0": 0.2}})
+    b = simulate(system, 0.3, record=["plant.phi"])
+    assert a["plant.phi"][-1] > 0.2 and abs(b["plant.phi"][-1]) < 1e-3
+
+
+def _state_roundtrip(stepper, path, params, inputs, n1=2000, n2=3000, h=5e-5):
+    s = stepper(path, params, inputs(0.0)).init()
+    outs = [v.name for v in s.md.modelVariables if v.causality == "output"]
+
+    def advance(k0, k1):
+        rows = []
+        for k in range(k0, k1):
+            assert s.step(h, inputs(k * h)) == 0, s.errors()
+            rows.append(s.get(*outs))
+        return np.array(rows)
+
+    advance(0, n1)
+    state = s.fmu.getFMUstate()
+    blob = s.fmu.serializeFMUstate(state)
+    t1 = s.t
+    first = advance(n1, n2)
+    s.fmu.setFMUstate(state)
+    s.t = t1
+    again = advance(n1, n2)
+    s.fmu.setFMUstate(s.fmu.deSerializeFMUstate(blob))
+    s.t = t1
+    from_blob = advance(n1, n2)
+    s.fmu.freeFMUstate(state)
+    return first, again, from_blob
+
+
+@pytest.mark.parametrize("name,params,inputs", [
+    ("NeckPlant", {}, lambda t: {"u_flex": 0.5 if t < 0.08 else 0.0, "u_ext": 0.1}),
+    ("DelayLine", {"method": "transport"}, lambda t: {"u1": np.sin(40 * t), "u2": t}),
+    ("DelayLine", {"method": "pade", "order": 3}, lambda t: {"u1": np.sin(40 * t), "u2": t}),
+    ("DelayLine", {}, lambda t: {"u1": np.sin(40 * t), "u2": t}),
+    ("NeckObserver", {"phi_hat0": 0.1}, lambda t: {"phi_meas": 0.3 * t, "phi_dot_meas": 0.3,
+                                                   "u_flex": 0.2}),
+    ("SMCController", {}, lambda t: {"phi": 0.1 * t, "phi_dot": 0.1, "phi_ref": 0.5}),
+])
+def test_fmu_state_restores_everything(stepper, fmus, name, params, inputs):
+    first, again, from_blob = _state_roundtrip(stepper, fmus[name], params, inputs)
+    assert np.array_equal(first, again)
+    assert np.array_equal(first, from_blob)
+    assert np.ptp(first, axis=0).max() > 0          # the outputs moved after the save
+
+
+def test_stimuli_fmu_state(stepper, fmus, step_archive, tmp_path):
+    path = _all_fmus(fmus, step_archive, tmp_path)["Stimuli"]
+    first, again, from_blob = _state_roundtrip(stepper, path, {}, lambda t: {})
+    assert np.array_equal(first, again) and np.array_equal(first, from_blob)
