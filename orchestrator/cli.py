@@ -76,7 +76,11 @@ def cmd_run(args):
     progress = Progress(args.scenario)
     failed = None
     try:
-        outcome = runner.run(args.scenario, stop=args.stop, step=args.step,
+        scenario = args.scenario
+        if args.variant:
+            from .scenario import load
+            scenario = load(args.scenario).variant(args.variant)
+        outcome = runner.run(scenario, stop=args.stop, step=args.step,
                              algorithm=args.algorithm, mode=args.mode, overrides=overrides,
                              swaps=swaps, stimuli_via=args.stimuli, progress=progress)
         result, scn = outcome.result, outcome.scenario
@@ -109,6 +113,11 @@ def cmd_export(args):
     except ValueError as err:
         raise SystemExit(f"headneck export: {err}")
     print(f"wrote {path}")
+
+
+def cmd_report(args):
+    from . import report
+    report.main(args.out, args.processes)
 
 
 def cmd_bench(args):
@@ -144,6 +153,7 @@ def main(argv=None):
                    help="fmi: through the FMUs (default); inprocess: the slave classes directly")
     p.add_argument("--stimuli", choices=("master", "fmu"), default="master",
                    help="apply stimuli from the master (default) or through a Stimuli FMU")
+    p.add_argument("--variant", help="run one variant of a scenario family (see its file)")
     p.add_argument("--out", help="output folder (default out/SCENARIO)")
     p.set_defaults(func=cmd_run)
 
@@ -152,6 +162,11 @@ def main(argv=None):
     p.add_argument("--out", required=True, help="archive to write, e.g. step.ssp")
     p.add_argument("--set", action="append", metavar="C.P=V", help="override a parameter")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("report", help="run every thesis experiment and write report.md + PNGs")
+    p.add_argument("--out", default="report", help="output folder (default report/)")
+    p.add_argument("--processes", type=int, help="parallel processes (default: the cores)")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="time the closed loop in fmi and in-process mode")
     p.add_argument("--repeats", type=int, default=3, help="runs per mode; the best counts")

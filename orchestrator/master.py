@@ -42,6 +42,7 @@ class SimulationError(RuntimeError):
     def __init__(self, time, component, reason, result=None):
         super().__init__(f"run stopped at t = {time:.6g} s in component {component!r}: {reason}")
         self.time, self.component, self.reason, self.result = time, component, reason, result
+        self.limit = None           # the recorded signal whose limits were crossed, if that
 
 
 @dataclass
@@ -278,6 +279,11 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         err.result = result(err)
         return err
 
+    def limit_crossed(t, name, v, lo, hi):
+        err = fail(t, name.partition(".")[0], f"{name} = {v!r} outside the limits [{lo}, {hi}]")
+        err.limit = name
+        return err
+
     def write_row(t):
         nonlocal filled
         for n, get in rec_getters:
@@ -291,8 +297,7 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         for j, lo, hi, name in limit_checks:
             v = row[j + 1]
             if not lo <= v <= hi:
-                raise fail(t, name.partition(".")[0], f"{name} = {v!r} outside the limits "
-                                                       f"[{lo}, {hi}] (divergence)")
+                raise limit_crossed(t, name, v, lo, hi)
         if not np.isfinite(row).all():
             bad = [record[j - 1] for j in range(1, len(row)) if not math.isfinite(row[j])]
             raise fail(t, bad[0].partition(".")[0], f"non-finite values in {bad}")

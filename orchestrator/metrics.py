@@ -3,6 +3,8 @@
 All take a time vector ``t`` [s] and a signal ``y`` and an optional window
 ``after``/``before`` [s].  Angles in rad, times in s.
 """
+import inspect
+
 import numpy as np
 
 
@@ -80,16 +82,70 @@ def settling_time(t, y, target, band=0.05, initial=0.0, **w):
     return float(t[np.nonzero(out)[0][-1] + 1])
 
 
+def first_below(t, y, threshold, **w):
+    """Time [s] y first falls to ``threshold`` or below after having been above it
+    (e.g. the end of the first agonist burst); nan if it never does."""
+    t, y = _window(t, y, **w)
+    above = np.nonzero(y > threshold)[0]
+    if not len(above):
+        return float("nan")
+    after = np.nonzero(y[above[0]:] <= threshold)[0]
+    return float(t[above[0] + after[0]]) if len(after) else float("nan")
+
+
+def value_at_exceed(t, y, threshold, of, **w):
+    """Value of the signal ``of`` when |y| first exceeds ``threshold`` (nan if never),
+    e.g. the external torque when the head is first 0.2 rad off: strength."""
+    t = np.asarray(t)
+    m = np.ones(len(t), bool)
+    if w.get("after") is not None:
+        m &= t >= w["after"]
+    idx = np.nonzero(m & (np.abs(np.asarray(y)) > threshold))[0]
+    return float(np.asarray(of)[idx[0]]) if len(idx) else float("nan")
+
+
+def peak_deviation(t, y, baseline=0.0, **w):
+    """Signed largest deviation from ``baseline`` (e.g. the setpoint a pulse disturbs)."""
+    t, y = _window(t, y, **w)
+    d = y - baseline
+    return float(d[np.argmax(np.abs(d))])
+
+
+def peak_deviation_time(t, y, baseline=0.0, **w):
+    """Time [s] of the largest deviation from ``baseline``."""
+    t, y = _window(t, y, **w)
+    return float(t[np.argmax(np.abs(y - baseline))])
+
+
+def final_deviation(t, y, baseline=0.0, window=0.1, **w):
+    """|mean over the last ``window`` s − baseline|."""
+    return abs(final_value(t, y, window, **w) - baseline)
+
+
+def roughness(t, y, **w):
+    """RMS of the second difference over RMS of the first difference of y (per sample):
+    ~0 for a smooth signal, O(1) for one that chatters from sample to sample."""
+    t, y = _window(t, y, **w)
+    d1, d2 = np.diff(y), np.diff(y, 2)
+    return float(np.sqrt(np.mean(d2 ** 2)) / max(np.sqrt(np.mean(d1 ** 2)), 1e-300))
+
+
 KINDS = {
     "rise": rise_time, "overshoot": overshoot, "final": final_value, "peak": peak,
     "peak_time": peak_time, "max": maximum, "min": minimum, "p2p": peak_to_peak,
-    "settling": settling_time,
+    "settling": settling_time, "peak_dev": peak_deviation, "peak_dev_time": peak_deviation_time,
+    "final_dev": final_deviation, "roughness": roughness, "first_below": first_below, "value_at_exceed": value_at_exceed,
 }
-UNITS = {"rise": "s", "overshoot": "%", "peak_time": "s", "settling": "s"}
+UNITS = {"peak_dev_time": "s", "rise": "s", "overshoot": "%", "peak_time": "s", "settling": "s", "first_below": "s"}
 
 
 def evaluate(kind, t, y, **options):
-    """Evaluate the metric ``kind`` (a key of KINDS) with its options."""
+    """Evaluate the metric ``kind`` (a key of KINDS) with the options it takes.
+
+    Options a metric does not take are ignored: a family variant sets e.g. its
+    ``target`` for every metric of the scenario."""
     if kind not in KINDS:
         raise ValueError(f"metric kind {kind!r}: expected one of {sorted(KINDS)}")
-    return KINDS[kind](t, y, **options)
+    fn = KINDS[kind]
+    accepted = set(inspect.signature(fn).parameters) | {"after", "before"}
+    return fn(t, y, **{k: v for k, v in options.items() if k in accepted})

@@ -58,3 +58,49 @@ def plot_result(result, path, title="", panels=("angle", "input", "activation"),
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+PANELS["ideal"] = ("angle [rad]", [("ideal.phi", "φ = φ_d + e(t)", "-")])
+_STYLES = ("-", "--", ":", "-.")
+
+
+def plot_family(results, path, title="", panels=("angle", "input", "activation"), extra=None,
+                xlim=None):
+    """Overlay the runs of a scenario family ({label: Result}), one colour per run.
+
+    Within a panel the first signal is drawn solid, the next dashed, dotted...
+    """
+    if len(results) == 1:
+        (label, result), = results.items()
+        return plot_result(result, path, title, panels, extra)
+    names = set().union(*(set(r.names) for r in results.values()))
+    shown = [p for p in panels if any(s in names for s, _, _ in PANELS[p][1])]
+    fig, axes = plt.subplots(max(1, len(shown)), 1, figsize=(7.5, 2.2 * max(1, len(shown)) + 0.8),
+                             sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, p in zip(axes, shown):
+        label, signals = PANELS[p]
+        for i, (run_label, r) in enumerate(results.items()):
+            present = [(s, lab) for s, lab, _ in signals if s in r.names]
+            for j, (s, lab) in enumerate(present):
+                ax.plot(r["time"], r[s], _STYLES[j % 4], color=colours[i % len(colours)], lw=1.1,
+                        label=f"{run_label}: {lab}" if j == 0 or i == 0 else None)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=6, ncol=2)
+    axes[-1].set_xlabel("time [s]")
+    if xlim:
+        axes[-1].set_xlim(*xlim)
+    if title:
+        axes[0].set_title(title, fontsize=9)
+    for i, (run_label, r) in enumerate(results.items()):
+        if r.error is not None:
+            axes[0].text(0.01, 0.95 - 0.08 * i, f"{run_label} STOPPED: {r.error}",
+                         transform=axes[0].transAxes, color="red", fontsize=6, va="top")
+    if extra is not None:
+        extra(fig, axes)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

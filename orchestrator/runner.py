@@ -53,6 +53,19 @@ def with_stimuli_component(system, scn, fmu_path):
     return sysc
 
 
+def _analytic(scn):
+    """Scenarios without FMUs: ``analytic:error_dynamics`` is Fig 3.3, the ideal
+    critically damped response φ = φ_d + e(t), e = e0 (1 + λt) e^(−λt), e0 = −φ_d."""
+    import numpy as np
+    from .master import Result, _structured
+    if scn.system != "analytic:error_dynamics":
+        raise ValueError(f"scenario {scn.name}: unknown analytic system {scn.system!r}")
+    lam, target = float(scn.parameters["ideal.lam"]), float(scn.parameters["ideal.target"])
+    t = np.arange(0.0, scn.stop + 1e-12, scn.record_interval)
+    phi = target - target * (1 + lam * t) * np.exp(-lam * t)
+    return Result(_structured(np.column_stack([t, phi]), ["ideal.phi"]), 0, 0.0)
+
+
 def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides=None,
         swaps=None, stimuli_via="master", record=None, progress=None):
     """Run a scenario (name, path or :class:`Scenario`) and evaluate its metrics.
@@ -75,14 +88,18 @@ def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides
         scn = replace(scn, stop=stop if stop is not None else scn.stop,
                       step=step if step is not None else scn.step,
                       algorithm=algorithm or scn.algorithm)
+    if scn.system.startswith("analytic:"):
+        result = _analytic(scn)
+        return Outcome(scn, result, evaluate_metrics(scn, result))
     system = scn.load_system()
     params = dict(scn.parameters)
     params.update(overrides or {})
     params = parameters_by_component(params)
     targets, table = scn.stimulus_table()
     record = record or scn.record
+    limits = dict(scn.limits, **scn.end_when)
     kwargs = dict(algorithm=scn.algorithm, mode=mode, parameters=params, swaps=swaps,
-                  record=record, record_interval=scn.record_interval, limits=scn.limits,
+                  record=record, record_interval=scn.record_interval, limits=limits,
                   progress=progress)
     if stimuli_via not in ("master", "fmu"):
         raise ValueError(f"stimuli_via = {stimuli_via!r}: expected 'master' or 'fmu'")
@@ -96,6 +113,10 @@ def run(scenario, *, stop=None, step=None, algorithm=None, mode="fmi", overrides
             stimuli = {t: (table, i) for i, t in enumerate(targets)}
             result = simulate(system, scn.stop, scn.step, stimuli=stimuli, **kwargs)
     except SimulationError as err:
-        err.scenario = scn          # so that a caller can still plot and label what was recorded
-        raise
+        if err.limit is not None and err.limit in scn.end_when:
+            result = err.result     # the scenario's end condition: a complete run
+            result.error = None
+        else:
+            err.scenario = scn      # so that a caller can still plot and label what was recorded
+            raise
     return Outcome(scn, result, evaluate_metrics(scn, result))

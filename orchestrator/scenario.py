@@ -10,6 +10,8 @@ A scenario file (``orchestrator/scenarios/NAME.toml``)::
     record = ["plant.phi", ...]         # recorded signals
     record_interval = 1e-3              # s (optional)
     plot = ["angle", "input", "activation"]   # panels of the figure (optional)
+    limits = { "plant.phi" = [-3.0, 3.0] }    # outside: the run failed (divergence)
+    end_when = { "plant.phi" = [-0.3, 0.3] }  # outside: the run is complete (e.g. strength)
 
     [parameters]                        # on top of the system's bindings
     "controller.K" = 6000.0
@@ -24,6 +26,19 @@ A scenario file (``orchestrator/scenarios/NAME.toml``)::
     options = { target = 0.5 }
     thesis = "150-300 ms for fast volunteer movements"   # optional, for the report
 
+    [[variants]]                        # a family: each variant changes the base run
+    label = "K = 2000"
+    parameters = { "controller.K" = 2000.0 }
+    stimuli = { "controller.phi_ref" = { step = { time = 0.0, value = 0.3 } } }
+    options = { target = 0.3 }          # merged into every metric's options
+
+    [[claims]]                          # the thesis' statements, checked by the report
+    text = "no overshoot"
+    metric = "overshoot"                # of this scenario (base or each variant)
+    op = "<"                            # <, >, <=, >=
+    value = 1.0                         # or: other = "scenario" (same metric there),
+                                        # or: trend = "increasing" | "decreasing" over variants
+
 Stimulus forms (all become one piecewise-linear Table): ``constant =
 {value}``, ``step = {time, value, before = 0}``, ``pulse = {start, duration,
 amplitude}``, ``half_sine = {start, duration, amplitude, points = 200}``,
@@ -31,7 +46,7 @@ amplitude}``, ``half_sine = {start, duration, amplitude, points = 200}``,
 ``csv = {file, time = "time", column, scale = 1, offset = 0}`` (file relative
 to the scenario file).
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import csv
 import math
 from pathlib import Path
@@ -40,6 +55,8 @@ try:
     import tomllib
 except ModuleNotFoundError:          # Python 3.10
     import tomli as tomllib
+
+import numpy as np
 
 from controller_src.stimuli_source import Table, merge
 from . import metrics as _metrics
@@ -65,7 +82,29 @@ class Scenario:
     metrics: list = field(default_factory=list)
     plot: list = field(default_factory=lambda: ["angle", "input", "activation"])
     limits: dict = field(default_factory=dict)
+    end_when: dict = field(default_factory=dict)
+    variants: list = field(default_factory=list)
+    claims: list = field(default_factory=list)
+    figure: str = ""
     path: Path = None
+
+    def variant(self, label):
+        """The concrete scenario of one variant (by label)."""
+        for v in self.variants:
+            if v["label"] == label:
+                break
+        else:
+            raise ValueError(f"scenario {self.name}: no variant {label!r}; variants: "
+                             f"{[v['label'] for v in self.variants]}")
+        params = dict(self.parameters, **v.get("parameters", {}))
+        stimuli = dict(self.stimuli, **v.get("stimuli_tables", {}))
+        for target in v.get("drop_stimuli", []):     # e.g. no controller in the passive system
+            stimuli.pop(target, None)
+        metrics = [dict(m, options=dict(m.get("options", {}), **v.get("options", {})))
+                   for m in self.metrics]
+        return replace(self, parameters=params, stimuli=stimuli, metrics=metrics, variants=[],
+                       name=f"{self.name}[{label}]", system=v.get("system", self.system),
+                       record=v.get("record", self.record), limits=v.get("limits", self.limits))
 
     def load_system(self):
         p = Path(self.system)
@@ -111,7 +150,8 @@ def load(name, stimuli=True):
         except tomllib.TOMLDecodeError as err:
             raise ValueError(f"{p}: {err}") from None
     allowed = {"description", "system", "stop", "step", "algorithm", "record", "record_interval",
-               "parameters", "stimuli", "metrics", "plot", "limits"}
+               "parameters", "stimuli", "metrics", "plot", "limits", "variants", "claims", "figure",
+               "end_when"}
     unknown = set(d) - allowed
     if unknown:
         raise ValueError(f"{p}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -124,11 +164,23 @@ def load(name, stimuli=True):
         if m.get("kind") not in _metrics.KINDS:
             raise ValueError(f"{p}: metric {m.get('name')!r} kind {m.get('kind')!r}: expected one "
                              f"of {sorted(_metrics.KINDS)}")
-    kw = {k: d[k] for k in ("step", "algorithm", "record", "record_interval", "plot") if k in d}
+    variants = []
+    for v in d.get("variants", []):
+        if "label" not in v:
+            raise ValueError(f"{p}: every [[variants]] entry needs a label")
+        v = dict(v)
+        if stimuli:
+            v["stimuli_tables"] = {t: stimulus(spec, p.parent, f"{p.name}: variant {v['label']}")
+                                   for t, spec in v.get("stimuli", {}).items()}
+        variants.append(v)
+    kw = {k: d[k] for k in ("step", "algorithm", "record", "record_interval", "plot", "claims",
+                            "figure") if k in d}
     return Scenario(name=p.stem, description=d.get("description", ""), system=d["system"],
                     stop=float(d["stop"]), parameters=dict(d.get("parameters", {})),
                     stimuli=stimuli, metrics=list(d.get("metrics", [])),
-                    limits={k: tuple(v) for k, v in d.get("limits", {}).items()}, path=p, **kw)
+                    limits={k: tuple(v) for k, v in d.get("limits", {}).items()},
+                    end_when={k: tuple(v) for k, v in d.get("end_when", {}).items()},
+                    variants=variants, path=p, **kw)
 
 
 def stimulus(spec, base, what="stimulus"):
@@ -180,11 +232,23 @@ def parameters_by_component(flat):
     return out
 
 
+def signal(result, spec):
+    """A recorded signal by name, or ``|a - b|`` of two recorded signals."""
+    spec = spec.strip()
+    if spec.startswith("|") and spec.endswith("|") and " - " in spec:
+        a, b = (x.strip() for x in spec[1:-1].split(" - "))
+        return np.abs(result[a] - result[b])
+    return result[spec]
+
+
 def evaluate_metrics(scn, result):
     """[(name, value, unit, spec)] of the scenario's metrics on a result."""
     out = []
     t = result["time"]
     for m in scn.metrics:
-        value = _metrics.evaluate(m["kind"], t, result[m["signal"]], **m.get("options", {}))
+        options = dict(m.get("options", {}))
+        if "of" in options:                 # a second signal, by name
+            options["of"] = signal(result, options["of"])
+        value = _metrics.evaluate(m["kind"], t, signal(result, m["signal"]), **options)
         out.append((m.get("name", m["kind"]), value, m.get("unit", _metrics.UNITS.get(m["kind"], "")), m))
     return out

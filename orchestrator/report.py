@@ -1,0 +1,314 @@
+"""``headneck report``: every experiment of the thesis, one figure each, one report.
+
+Runs every shipped scenario (each variant of a family), the parameter
+searches of Sec 4.1b, 4.5 and 4.6, checks each scenario's claims (the
+thesis' statements) against our metrics and writes ``report.md`` with the
+PNGs beside it.  Jobs run in parallel on all cores (one process per core:
+each loads its own FMUs).
+"""
+from dataclasses import dataclass, field
+import math
+import multiprocessing as mp
+import os
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+from . import runner
+from .master import SimulationError
+from .plotting import plot_family
+from .scenario import available, load
+
+THESIS_STRENGTH = {"extension strength (flexing load)": (72.0, "25-53"),
+                   "flexion strength (extending load)": (25.0, "10-32")}
+
+
+@dataclass
+class Run:
+    scenario: str
+    variant: str            # "" for a scenario without variants
+    result: object = None   # master.Result (possibly partial)
+    metrics: dict = field(default_factory=dict)
+    error: str = ""
+    wall: float = 0.0
+
+
+def _job(args):
+    name, variant, overrides, stop = args
+    scn = load(name)
+    if variant:
+        scn = scn.variant(variant)
+    t0 = time.perf_counter()
+    try:
+        out = runner.run(scn, overrides=overrides, stop=stop)
+        return Run(name, variant, out.result, {n: v for n, v, _, _ in out.metrics},
+                   wall=time.perf_counter() - t0)
+    except SimulationError as err:
+        return Run(name, variant, err.result, {}, str(err), time.perf_counter() - t0)
+    except Exception as err:          # noqa: BLE001 -- one broken run must not stop the report
+        return Run(name, variant, None, {}, f"{type(err).__name__}: {err}",
+                   time.perf_counter() - t0)
+
+
+def jobs_of(name):
+    scn = load(name)
+    labels = [v["label"] for v in scn.variants] or [""]
+    return [(name, label, None, None) for label in labels]
+
+
+# --- searches (Sec 4.1b, 4.5, 4.6) ---------------------------------------------
+SEARCHES = {
+    "fig4_5_k2_search": dict(
+        title="Sec 4.5: delayed position-only observer, k1 = 1, k2 doubled from 10",
+        base={"observer.measurement": "pos", "observer.K1": 1.0},
+        parameter="observer.K2", values=[10.0 * 2 ** n for n in range(12)],
+        criterion="unstable when the run diverges (|φ| > 3 rad) or the angle still oscillates "
+                  "by more than 0.05 rad peak-to-peak in the last 0.5 s of a 1.5 s run",
+        thesis="k2 = 2560 unstable, 1280 stable (selected)"),
+    "fig4_6_k2_search": dict(
+        title="Sec 4.6: delayed position + velocity observer, k1 = 1, k2 doubled from 10",
+        base={"observer.measurement": "posvel", "observer.K1": 1.0},
+        parameter="observer.K2", values=[10.0 * 2 ** n for n in range(12)],
+        criterion="not feasible when unstable (as Sec 4.5) or when the velocity estimate is "
+                  "not smooth: RMS of its second difference > 5 % of its RMS first difference "
+                  "(per 0.05 ms sample) over the run",
+        thesis="k2 = 320 non-smooth velocity estimate, 160 feasible"),
+}
+
+
+def _search_job(args):
+    name, value = args
+    spec = SEARCHES[name]
+    overrides = dict(spec["base"], **{spec["parameter"]: value})
+    t0 = time.perf_counter()
+    try:
+        out = runner.run("fig4_7_final", overrides=overrides, stop=1.5,
+                         record=["plant.phi", "observer.phi_dot_hat"])
+        r = out.result
+        tt, phi = r["time"], r["plant.phi"]
+        p2p = float(np.ptp(phi[tt >= tt[-1] - 0.5]))
+        wd = r["observer.phi_dot_hat"]
+        d1, d2 = np.diff(wd), np.diff(wd, 2)
+        rough = float(np.sqrt(np.mean(d2 ** 2)) / max(np.sqrt(np.mean(d1 ** 2)), 1e-300))
+        return dict(value=value, stable=p2p <= 0.05, p2p=p2p, rough=rough, error="",
+                    wall=time.perf_counter() - t0)
+    except SimulationError as err:
+        return dict(value=value, stable=False, p2p=float("nan"), rough=float("nan"),
+                    error=str(err), wall=time.perf_counter() - t0)
+
+
+def run_search(name, pool):
+    spec = SEARCHES[name]
+    rows = pool.map(_search_job, [(name, v) for v in spec["values"]])
+    smooth_needed = name == "fig4_6_k2_search"
+    feasible = [r for r in rows if r["stable"] and (not smooth_needed or r["rough"] <= 0.05)]
+    last = None
+    for r in rows:                     # doubling stops at the first infeasible value
+        ok = r in feasible
+        if not ok:
+            break
+        last = r["value"]
+    return rows, last
+
+
+def search_delay_gains(pool):
+    """Sec 4.1b: the fastest (λ, K) without residual oscillation with 25 ms delay, no observer.
+
+    K is scaled with λ³ from the original (λ 30, K 6000) so the reaching dynamics keep
+    their shape; λ is lowered until the angle oscillates by < 2 mrad peak-to-peak in the
+    last 0.5 s; of those, the one with the shortest 10-90 % rise time wins."""
+    lams = [30.0, 25.0, 20.0, 16.0, 12.0, 10.0, 8.0, 6.0]
+    args = [("fig4_1a_delay", "", {"controller.lam": lam, "controller.K": 6000.0 * (lam / 30.0) ** 3},
+             None) for lam in lams]
+    runs = pool.map(_job, args)
+    rows = [dict(lam=lam, K=6000.0 * (lam / 30.0) ** 3, p2p=r.metrics.get("residual_p2p", math.nan),
+                 rise=r.metrics.get("rise_time_10_90", math.nan), error=r.error)
+            for lam, r in zip(lams, runs)]
+    ok = [r for r in rows if r["p2p"] < 0.002 and not r["error"]]
+    best = min(ok, key=lambda r: r["rise"]) if ok else None
+    return rows, best
+
+
+# --- claims -------------------------------------------------------------------------
+_OPS = {"<": lambda a, b: a < b, ">": lambda a, b: a > b, "<=": lambda a, b: a <= b,
+        ">=": lambda a, b: a >= b}
+
+
+def check_claim(claim, name, runs):
+    """(our figures as text, verdict) of one claim against the runs of all scenarios."""
+    mine = [r for r in runs if r.scenario == name]
+    metric = claim["metric"]
+
+    def value(scn, variant=None):
+        for r in runs:
+            if r.scenario == scn and (variant is None or r.variant == variant) and metric in r.metrics:
+                return r.metrics[metric]
+        return math.nan
+
+    if "trend" in claim:
+        vals = [(r.variant, r.metrics.get(metric, math.nan)) for r in mine]
+        seq = [v for _, v in vals]
+        diffs = np.diff(seq)
+        holds = bool(np.all(diffs > 0) if claim["trend"] == "increasing" else np.all(diffs < 0))
+        text = ", ".join(f"{lab}: {v:.4g}" for lab, v in vals)
+    elif "compare_variants" in claim:
+        a, op, b = claim["compare_variants"]
+        va, vb = value(name, a), value(name, b)
+        holds = _OPS[op](abs(va), abs(vb))
+        text = f"|{a}| {abs(va):.4g} {op} |{b}| {abs(vb):.4g}"
+    elif claim.get("op") == "abs_ratio_between":
+        va = value(name, claim.get("variant"))
+        vb = value(claim["other"], claim.get("other_variant"))
+        ratio = abs(va) / abs(vb) if vb else math.nan
+        lo, hi = claim["value"]
+        holds = lo <= ratio <= hi
+        text = f"ratio {ratio:.3g} ({abs(va):.4g} / {abs(vb):.4g}), expected {lo}-{hi}"
+    elif "other" in claim:
+        va, vb = value(name, claim.get("variant")), value(claim["other"], claim.get("other_variant"))
+        holds = _OPS[claim["op"]](abs(va), abs(vb))
+        text = f"|{va:.4g}| {claim['op']} |{vb:.4g}| ({claim['other']})"
+    else:
+        vals = [(r.variant, r.metrics.get(metric, math.nan)) for r in mine]
+        holds = all(_OPS[claim["op"]](v, claim["value"]) for _, v in vals)
+        text = ", ".join(f"{(lab + ': ') if lab else ''}{v:.4g}" for lab, v in vals) + \
+            f" (criterion {claim['op']} {claim['value']})"
+    if any(r.error for r in mine):
+        holds = False
+        text += " — a run failed: " + "; ".join(r.error for r in mine if r.error)
+    return text, "reproduced" if holds else "differs"
+
+
+# --- figures with extras ---------------------------------------------------------------
+def _volunteer_band(fig, axes):
+    """NBDL 15 g head pitch relative to T1 (mean ± SD), shifted to the pulse start at 1 s."""
+    path = Path(__file__).parent / "data" / "head_response.csv"
+    d = np.genfromtxt(path, delimiter=",", names=True, skip_header=2)
+    t = d["time_s"] + 1.0
+    m, s = d["head_pitch_rel_t1_mean_rad"], d["head_pitch_rel_t1_sd_rad"]
+    ax = axes[0]
+    ax.fill_between(t, m - s, m + s, color="0.7", alpha=0.5, label="volunteers rel. T1, mean ± SD")
+    ax.plot(t, m, color="0.3", lw=1, label="volunteers mean")
+    ax.text(0.01, 0.02, "one-pivot model: no T1 rotation; φ is the head angle relative to T1",
+            transform=ax.transAxes, fontsize=7)
+    ax.legend(fontsize=7, loc="upper left")
+
+
+EXTRAS = {"impact_nbdl15": _volunteer_band}
+
+
+def figure_for(name, runs, out):
+    scn = load(name)
+    mine = {r.variant or name: r.result for r in runs if r.scenario == name and r.result is not None}
+    if not mine:
+        return None
+    path = out / f"{name}.png"
+    xlim = None
+    if name.startswith("impact_"):
+        xlim = (0.9, scn.stop)
+    plot_family(mine, path, title=f"{scn.figure}: {scn.description}", panels=scn.plot,
+                extra=EXTRAS.get(name), xlim=xlim)
+    return path.name
+
+
+# --- the report ----------------------------------------------------------------------------
+def generate(out, processes=None, names=None, log=print):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = names or list(available())
+    jobs = [j for n in names for j in jobs_of(n)]
+    processes = processes or min(os.cpu_count() or 1, 4)
+    t0 = time.perf_counter()
+    runs = []
+    with mp.get_context("spawn").Pool(processes) as pool:
+        for i, r in enumerate(pool.imap_unordered(_job, jobs), 1):
+            runs.append(r)
+            log(f"\r[{i:3d}/{len(jobs)}] {r.scenario} {r.variant} "
+                f"({time.perf_counter() - t0:5.1f} s)", end="", flush=True)
+        log("")
+        log("searches: Sec 4.1b, 4.5, 4.6 ...", flush=True)
+        delay_rows, delay_best = search_delay_gains(pool)
+        searches = {n: run_search(n, pool) for n in SEARCHES}
+    runs.sort(key=lambda r: (names.index(r.scenario), r.variant))
+    lines = ["# headneck: the thesis' experiments, reproduced", "",
+             f"Generated by `headneck report` in {time.perf_counter() - t0:.0f} s "
+             f"({len(jobs)} runs + searches on {processes} processes). "
+             "Verdict: *reproduced* when our figure satisfies the thesis' statement as "
+             "encoded in the scenario's claim, *differs* otherwise (the figures say how).", ""]
+    summary = []
+    for name in names:
+        scn = load(name)
+        mine = [r for r in runs if r.scenario == name]
+        png = figure_for(name, runs, out)
+        lines += [f"## {scn.figure or name}: `{name}`", "", scn.description, ""]
+        if png:
+            lines += [f"![{name}]({png})", ""]
+        metric_names = [m.get("name", m["kind"]) for m in scn.metrics]
+        units = {m.get("name", m["kind"]): m.get("unit", "") for m in scn.metrics}
+        if metric_names:
+            lines += ["| run | " + " | ".join(f"{m} [{units[m]}]" if units[m] else m
+                                              for m in metric_names) + " |",
+                      "|---|" + "---|" * len(metric_names)]
+            for r in mine:
+                cells = [f"{r.metrics[m]:.4g}" if m in r.metrics else "—" for m in metric_names]
+                lines.append(f"| {r.variant or 'base'} | " + " | ".join(cells) + " |")
+            lines.append("")
+        for r in mine:
+            if r.error:
+                lines += [f"**Run {r.variant or 'base'} stopped:** {r.error}", ""]
+        for m in scn.metrics:
+            if "thesis" in m:
+                lines += [f"Thesis on {m.get('name', m['kind'])}: {m['thesis']}", ""]
+        if scn.claims:
+            lines += ["| thesis says | ours | verdict |", "|---|---|---|"]
+            for c in scn.claims:
+                text, verdict = check_claim(c, name, runs)
+                lines.append(f"| {c['text']} | {text} | **{verdict}** |")
+                summary.append((scn.figure or name, c["text"], text, verdict))
+            lines.append("")
+    # Table 5.1
+    lines += ["## Table 5.1 next to the thesis and the volunteers", "",
+              "| test | ours [N m] | thesis [N m] | volunteers [N m] |", "|---|---|---|---|"]
+    for r in runs:
+        if r.scenario == "strength":
+            ref, vol = THESIS_STRENGTH.get(r.variant, (math.nan, ""))
+            lines.append(f"| {r.variant} | {abs(r.metrics.get('strength', math.nan)):.1f} | {ref:g} | {vol} |")
+    lines += ["", "Criterion: position lost when |φ| first exceeds 0.2 rad while the external "
+              "torque rises at 10 N m/s from 0.5 s (quasi-static: the loop's bandwidth is "
+              "~30 rad/s, the ramp takes > 2 s to the loss).", ""]
+    # searches
+    lines += ["## Sec 4.1b: reduced gains with 25 ms delay and no observer", "",
+              search_delay_text(delay_rows, delay_best), ""]
+    for n, (rows, last) in searches.items():
+        spec = SEARCHES[n]
+        lines += [f"## {spec['title']}", "", f"Criterion: {spec['criterion']}.", "",
+                  "| k2 [1/s²] | residual p2p [rad] | velocity-estimate roughness | verdict |",
+                  "|---|---|---|---|"]
+        for r in rows:
+            v = "stable" if r["stable"] else ("diverged" if r["error"] else "oscillates")
+            lines.append(f"| {r['value']:g} | {r['p2p']:.3g} | {r['rough']:.3g} | {v} |")
+        lines += ["", f"**Largest k2 before the doubling fails: {last:g}** "
+                  f"(thesis: {spec['thesis']}).", ""]
+        summary.append((n, spec["thesis"], f"threshold {last}", "see table"))
+    lines += ["## Summary", "", "| figure | thesis says | ours | verdict |", "|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in summary]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return out / "report.md", runs, summary
+
+
+def search_delay_text(rows, best):
+    table = ["| λ [1/s] | K [rad/s³] | residual p2p [rad] | rise 10-90 % [s] |", "|---|---|---|---|"]
+    table += [f"| {r['lam']:g} | {r['K']:.0f} | {r['p2p']:.3g} | {r['rise']:.3g} |" for r in rows]
+    how = ("K scaled with λ³ from the original (30, 6000); λ lowered until the angle oscillates "
+           "by < 2 mrad peak-to-peak in the last 0.5 s of a 1.5 s run; the fastest of those wins.")
+    pick = (f"**Chosen: λ = {best['lam']:g}, K = {best['K']:.0f}** (rise {best['rise']:.3g} s)"
+            if best else "**No setting without residual oscillation found.**")
+    return "\n".join(table) + "\n\n" + how + " " + pick
+
+
+def main(out="report", processes=None):
+    path, runs, summary = generate(out, processes, log=lambda *a, **k: print(*a, **k, file=sys.stderr))
+    print(f"wrote {path}")
+    for fig, said, ours, verdict in summary:
+        print(f"  {verdict:<10} {fig}: {said} — {ours}")
