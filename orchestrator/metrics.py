@@ -8,6 +8,10 @@ import inspect
 import numpy as np
 
 
+class EmptyWindow(ValueError):
+    """The metric's time window holds no samples."""
+
+
 def _window(t, y, after=None, before=None):
     t, y = np.asarray(t), np.asarray(y)
     m = np.ones(len(t), bool)
@@ -16,7 +20,7 @@ def _window(t, y, after=None, before=None):
     if before is not None:
         m &= t <= before
     if not m.any():
-        raise ValueError(f"metric window [{after}, {before}] s holds no samples")
+        raise EmptyWindow(f"metric window [{after}, {before}] s holds no samples")
     return t[m], y[m]
 
 
@@ -130,13 +134,23 @@ def roughness(t, y, **w):
     return float(np.sqrt(np.mean(d2 ** 2)) / max(np.sqrt(np.mean(d1 ** 2)), 1e-300))
 
 
+def reversals(t, y, eps=1e-6, **w):
+    """Slope reversals per second (local extrema rate): a few per second for a smooth
+    signal, hundreds when it chatters.  Changes below ``eps`` per sample are ignored."""
+    t, y = _window(t, y, **w)
+    d = np.diff(y)
+    d = d[np.abs(d) > eps]
+    flips = int(np.sum(np.sign(d[1:]) != np.sign(d[:-1])))
+    return flips / max(t[-1] - t[0], 1e-300)
+
+
 KINDS = {
     "rise": rise_time, "overshoot": overshoot, "final": final_value, "peak": peak,
     "peak_time": peak_time, "max": maximum, "min": minimum, "p2p": peak_to_peak,
     "settling": settling_time, "peak_dev": peak_deviation, "peak_dev_time": peak_deviation_time,
-    "final_dev": final_deviation, "roughness": roughness, "first_below": first_below, "value_at_exceed": value_at_exceed,
+    "final_dev": final_deviation, "roughness": roughness, "reversals": reversals, "first_below": first_below, "value_at_exceed": value_at_exceed,
 }
-UNITS = {"peak_dev_time": "s", "rise": "s", "overshoot": "%", "peak_time": "s", "settling": "s", "first_below": "s"}
+UNITS = {"reversals": "1/s", "peak_dev_time": "s", "rise": "s", "overshoot": "%", "peak_time": "s", "settling": "s", "first_below": "s"}
 
 
 def evaluate(kind, t, y, **options):
@@ -148,4 +162,7 @@ def evaluate(kind, t, y, **options):
         raise ValueError(f"metric kind {kind!r}: expected one of {sorted(KINDS)}")
     fn = KINDS[kind]
     accepted = set(inspect.signature(fn).parameters) | {"after", "before"}
-    return fn(t, y, **{k: v for k, v in options.items() if k in accepted})
+    try:
+        return fn(t, y, **{k: v for k, v in options.items() if k in accepted})
+    except EmptyWindow:
+        return float("nan")          # e.g. a run stopped before the metric's window

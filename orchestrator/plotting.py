@@ -1,4 +1,6 @@
 """Figures of a run, laid out like the thesis figures (angle, input, active states)."""
+import textwrap
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -48,7 +50,7 @@ def plot_result(result, path, title="", panels=("angle", "input", "activation"),
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     if title:
-        axes[0].set_title(title, fontsize=10)
+        axes[0].set_title(textwrap.fill(title, 95), fontsize=9)
     if result.error is not None:
         axes[0].text(0.01, 0.95, f"STOPPED: {result.error}", transform=axes[0].transAxes,
                      color="red", fontsize=7, va="top")
@@ -93,7 +95,7 @@ def plot_family(results, path, title="", panels=("angle", "input", "activation")
     if xlim:
         axes[-1].set_xlim(*xlim)
     if title:
-        axes[0].set_title(title, fontsize=9)
+        axes[0].set_title(textwrap.fill(title, 95), fontsize=9)
     for i, (run_label, r) in enumerate(results.items()):
         if r.error is not None:
             axes[0].text(0.01, 0.95 - 0.08 * i, f"{run_label} STOPPED: {r.error}",

@@ -233,11 +233,14 @@ def parameters_by_component(flat):
 
 
 def signal(result, spec):
-    """A recorded signal by name, or ``|a - b|`` of two recorded signals."""
+    """A recorded signal by name, ``|a - b|`` or ``max(a, b)`` of two recorded signals."""
     spec = spec.strip()
     if spec.startswith("|") and spec.endswith("|") and " - " in spec:
         a, b = (x.strip() for x in spec[1:-1].split(" - "))
         return np.abs(result[a] - result[b])
+    if spec.startswith("max(") and spec.endswith(")"):
+        a, b = (x.strip() for x in spec[4:-1].split(","))
+        return np.maximum(result[a], result[b])
     return result[spec]
 
 

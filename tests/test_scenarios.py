@@ -1,0 +1,82 @@
+"""The thesis' experiments as scenarios: all of them run, and a fast subset of the
+qualitative claims that must hold (the full report is `headneck report`, not a test)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from orchestrator import report, runner
+from orchestrator.scenario import available, load, stimulus
+
+
+def _all_runs():
+    for name in available():
+        scn = load(name)
+        for v in scn.variants or [None]:
+            yield name, (v or {}).get("label", "")
+
+
+@pytest.mark.parametrize("name,variant", list(_all_runs()))
+def test_every_scenario_and_variant_runs(fmus, name, variant):
+    scn = load(name)
+    if variant:
+        scn = scn.variant(variant)
+    out = runner.run(scn, stop=0.002 if not scn.system.startswith("analytic") else None)
+    assert len(out.result.data) >= 2
+    assert all(np.isfinite(out.result[n]).all() for n in out.result.names)
+
+
+def peak(name, variant, stop=None):
+    scn = load(name).variant(variant)
+    out = runner.run(scn, stop=stop)
+    return {n: v for n, v, _, _ in out.metrics}
+
+
+def test_active_neck_restrains_jari_4g_better_than_passive(fmus):
+    active = peak("impact_jari4", "active", stop=1.25)["peak_angle"]
+    passive = peak("impact_jari4", "passive", stop=1.25)["peak_angle"]
+    assert 0 < active < passive                    # frontal: flexion, active well below
+    assert active < 0.3 * passive
+
+
+def test_rear_impact_deflects_more_than_frontal(fmus):
+    rear = peak("impact_jari3_rear", "active", stop=1.25)["peak_angle"]
+    front = peak("impact_jari4", "active", stop=1.25)["peak_angle"]
+    assert rear < 0 < front
+    assert abs(rear) > abs(front)                  # even at 3 g against 4 g (thesis Ch 5.5)
+
+
+def test_strength_in_flexion_is_below_extension(fmus):
+    strengths = {}
+    for label in ("flexion strength (extending load)", "extension strength (flexing load)"):
+        scn = load("strength").variant(label)
+        rate = 40.0 if "extension" in label else -40.0        # faster than the report's 10 N m/s
+        scn = replace(scn, stimuli=dict(scn.stimuli, **{
+            "plant.T_ext": stimulus({"ramp": {"start": 0.2, "rate": rate, "until": 3.0}}, None)}),
+            stop=3.0)
+        out = runner.run(scn)
+        strengths[label] = abs({n: v for n, v, _, _ in out.metrics}["strength"])
+    flex, ext = strengths.values()
+    assert 15.0 < flex < ext < 100.0
+    assert ext / flex > 1.8                        # thesis 72 / 25
+
+
+def test_k2_search_finds_a_finite_threshold(fmus):
+    spec = dict(report.SEARCHES["fig4_5_k2_search"], values=[2560.0, 10240.0, 40960.0])
+    rows = [report._search_job_spec(spec, v, stop=1.0) for v in spec["values"]]
+    stable = [r["stable"] for r in rows]
+    assert stable[0] and not all(stable)           # the doubling ends: a finite threshold
+    assert report.threshold(rows) == 2560.0 or report.threshold(rows) == 10240.0
+
+
+def test_torque_pulse_is_rejected_and_position_recovered(fmus):
+    m = peak("pulse_plus50", "setpoint 0")
+    assert 0.1 < m["peak_deflection"] < 1.5 and 0.25 < m["time_of_peak"] < 0.5
+    assert m["final_offset"] < 0.05
+
+
+def test_ideal_error_dynamics_is_faster_with_larger_lambda():
+    rise = [peak("error_dynamics", f"lam = {lam}")["rise_time_10_90"] for lam in (20, 25, 30)]
+    assert rise[0] > rise[1] > rise[2]
+    # 10-90 % rise of (1 + λt)e^(−λt): 3.3577/λ (analytic, independent of the code)
+    assert rise[2] == pytest.approx(3.3577 / 30, abs=1.5e-3)
