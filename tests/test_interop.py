@@ -66,14 +66,17 @@ def test_export_carries_overrides_as_parameter_bindings(fmus, tmp_path):
     assert system.order == ["plant", "delay", "observer", "controller", "stimuli"]
 
 
-def test_libcosim_runs_the_exported_closed_loop_like_headneck_jacobi(fmus, step_archive):
+@pytest.mark.parametrize("scenario", ["step", "fig4_1a_delay"])
+def test_libcosim_runs_exported_systems_like_headneck_jacobi(fmus, step_archive, tmp_path, scenario):
+    """closed loop (4 FMUs + Stimuli) and delayed feedback (two DelayLine instances)."""
     libcosim = pytest.importorskip("libcosimpy", reason="libcosimpy is not installed")
+    archive = step_archive if scenario == "step" else export(scenario, tmp_path / "s.ssp")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     assert libcosim
     log_output_level(CosimLogLevel.ERROR)
-    ex = CosimExecution.from_ssp_file(str(step_archive), step_size=50_000)     # ns
+    ex = CosimExecution.from_ssp_file(str(archive), step_size=50_000)     # ns
     idx = ex.slave_index_from_instance_name("plant")
     vr = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}["phi"]
     obs = CosimObserver.create_last_value()
@@ -82,7 +85,7 @@ def test_libcosim_runs_the_exported_closed_loop_like_headneck_jacobi(fmus, step_
     for _ in range(300):                                   # 0.3 s, sampled every 1 ms
         assert ex.step(20)
         phi.append(obs.last_real_values(idx, [vr])[0])
-    ours = runner.run(str(step_archive), stop=0.3, algorithm="jacobi", record=["plant.phi"]).result
+    ours = runner.run(str(archive), stop=0.3, algorithm="jacobi", record=["plant.phi"]).result
     diff = np.abs(np.array(phi) - ours["plant.phi"][1:]).max()
     assert diff < 1e-12
     assert max(phi) > 0.3                                  # it really moved
@@ -150,3 +153,38 @@ def test_stimuli_fmu_state(stepper, fmus, step_archive, tmp_path):
     path = _all_fmus(fmus, step_archive, tmp_path)["Stimuli"]
     first, again, from_blob = _state_roundtrip(stepper, path, {}, lambda t: {})
     assert np.array_equal(first, again) and np.array_equal(first, from_blob)
+
+
+def test_a_c_host_needs_only_libpython_preloaded(stepper, fmus, tmp_path):
+    """README 'Using the FMUs elsewhere', checked with a 60-line C importer (tests/c_host)."""
+    import os
+    import shutil
+    import subprocess
+    import sysconfig
+    from pathlib import Path
+
+    import fmpy
+    gcc = shutil.which("gcc")
+    libpython = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("INSTSONAME") or "")
+    if gcc is None or not libpython.is_file():
+        pytest.skip("needs gcc and a shared libpython")
+    host = tmp_path / "host"
+    src = Path(__file__).parent / "c_host" / "host.c"
+    subprocess.run([gcc, "-O1", f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(host),
+                    str(src), "-ldl"], check=True)
+    unzipped = tmp_path / "NeckPlant"
+    with zipfile.ZipFile(fmus["NeckPlant"]) as z:
+        z.extractall(unzipped)
+    s = stepper(fmus["NeckPlant"]).init()
+    args = [str(host), str(unzipped), "NeckPlant", s.md.guid, str(s.vr["phi"]), "200", "0.001"]
+    env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+    bare = subprocess.run(args, capture_output=True, text=True, env=env)
+    assert bare.returncode != 0 and "undefined symbol" in bare.stderr      # what the README warns of
+    run = subprocess.run(args, capture_output=True, text=True, env=dict(env, LD_PRELOAD=str(libpython)))
+    assert run.returncode == 0, run.stderr
+    c_phi = np.array([float(x) for x in run.stdout.split()])
+    ours = []
+    for _ in range(200):
+        s.step(0.001)
+        ours.append(s.get("phi"))
+    assert np.array_equal(c_phi, np.array(ours))
