@@ -105,7 +105,32 @@ def _cleanup():
         shutil.rmtree(d, ignore_errors=True)
 
 
-class FmiComponent:
+class _LifeCycle:
+    """What both adapters share: the life-cycle calls and typed parameter setting,
+    on top of ``_call(what, fn, *args)``, ``_fns`` (the adapter's own functions) and
+    ``messages``."""
+
+    def setup(self, start, stop):
+        self._call("setupExperiment", self._fns["setup"], start, stop)
+
+    def enter_init(self):
+        self._call("enterInitializationMode", self._fns["enter"])
+
+    def exit_init(self):
+        n = len(self.messages)
+        self._call("exitInitializationMode", self._fns["exit"])
+        refused = [m for s, m in self.messages[n:] if s in ("Error", "Fatal")]
+        if refused:
+            raise ComponentError(f"{self.name}: {'; '.join(refused)}")
+
+    def set_values(self, values):
+        """Set typed values by name (parameters, input start values)."""
+        for name, value in values.items():
+            vr, _, typ = self.variables[name]
+            self._call(f"setting {name} = {value!r}", self._fns[typ], [vr], [value])
+
+
+class FmiComponent(_LifeCycle):
     """An FMU instance driven through direct ctypes calls."""
 
     def __init__(self, name, path):
@@ -122,6 +147,11 @@ class FmiComponent:
                              instanceName=name)
         self._callbacks = fmi_callbacks(self.messages)
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        f = self.fmu
+        self._fns = {"setup": lambda start, stop: f.setupExperiment(None, start, stop),
+                     "enter": f.enterInitializationMode, "exit": f.exitInitializationMode,
+                     "Real": f.setReal, "Integer": f.setInteger, "Boolean": f.setBoolean,
+                     "String": f.setString}
 
     def _call(self, what, fn, *args):
         try:
@@ -131,30 +161,6 @@ class FmiComponent:
 
     def last_message(self):
         return "; ".join(m for s, m in self.messages[-3:] if s != "OK")
-
-    def setup(self, start, stop):
-        self._call("setupExperiment", self.fmu.setupExperiment, None, start, stop)
-
-    def enter_init(self):
-        self._call("enterInitializationMode", self.fmu.enterInitializationMode)
-
-    def exit_init(self):
-        n = len(self.messages)
-        self._call("exitInitializationMode", self.fmu.exitInitializationMode)
-        refused = [m for s, m in self.messages[n:] if s in ("Error", "Fatal")]
-        if refused:
-            raise ComponentError(f"{self.name}: {'; '.join(refused)}")
-
-    def set_values(self, values):
-        """Set typed values by name (parameters, input start values)."""
-        for name, value in values.items():
-            vr, _, typ = self.variables[name]
-            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-                      "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[typ]
-            self._call(f"setting {name} = {value!r}", setter, [vr], [value])
-
-    def get_real(self, names):
-        return self.fmu.getReal([self.variables[n][0] for n in names])
 
     def bind(self, in_vrs, in_vals, out_vrs, out_vals):
         f = self.fmu._functions
@@ -173,12 +179,6 @@ class FmiComponent:
 
         return set_inputs, step, get_outputs
 
-    def get_state(self):
-        return self.fmu.getFMUstate()
-
-    def set_state(self, state):
-        self.fmu.setFMUstate(state)
-
     def close(self):
         # after fmi2Fatal only fmi2FreeInstance is allowed (pythonfmu crashes on terminate)
         if not any(s == "Fatal" for s, _ in self.messages):
@@ -190,7 +190,7 @@ class FmiComponent:
         self.fmu.fmi2FreeInstance(self.fmu.component)
 
 
-class InProcessComponent:
+class InProcessComponent(_LifeCycle):
     """One of headneck's slave classes, stepped directly in this interpreter."""
 
     def __init__(self, name, path):
@@ -219,6 +219,11 @@ class InProcessComponent:
         self.variables = {v.name: (v.value_reference, v.causality.name, type(v).__name__)
                           for v in self.slave.vars.values()}
         self.messages = []
+        sl = self.slave
+        self._fns = {"setup": lambda start, stop: sl.setup_experiment(start, stop, None),
+                     "enter": sl.enter_initialization_mode, "exit": sl.exit_initialization_mode,
+                     "Real": sl.set_real, "Integer": sl.set_integer, "Boolean": sl.set_boolean,
+                     "String": sl.set_string}
 
     def _drain(self):
         for m in self.slave.log_queue:
@@ -236,29 +241,6 @@ class InProcessComponent:
             raise ComponentError(f"{self.name}: {what} failed: {err}") from None
         finally:
             self._drain()
-
-    def setup(self, start, stop):
-        self._call("setup_experiment", self.slave.setup_experiment, start, stop, None)
-
-    def enter_init(self):
-        self._call("enter_initialization_mode", self.slave.enter_initialization_mode)
-
-    def exit_init(self):
-        n = len(self.messages)
-        self._call("exit_initialization_mode", self.slave.exit_initialization_mode)
-        refused = [m for s, m in self.messages[n:] if s in ("Error", "Fatal")]
-        if refused:
-            raise ComponentError(f"{self.name}: {'; '.join(refused)}")
-
-    def set_values(self, values):
-        for name, value in values.items():
-            vr, _, typ = self.variables[name]
-            setter = {"Real": self.slave.set_real, "Integer": self.slave.set_integer,
-                      "Boolean": self.slave.set_boolean, "String": self.slave.set_string}[typ]
-            self._call(f"setting {name} = {value!r}", setter, [vr], [value])
-
-    def get_real(self, names):
-        return self.slave.get_real([self.variables[n][0] for n in names])
 
     def bind(self, in_vrs, in_vals, out_vrs, out_vals):
         slave = self.slave
@@ -289,12 +271,6 @@ class InProcessComponent:
             return 0
 
         return set_inputs, step, get_outputs
-
-    def get_state(self):
-        return self.slave._get_fmu_state()
-
-    def set_state(self, state):
-        self.slave._set_fmu_state(state)
 
     def close(self):
         shutil.rmtree(self._resources, ignore_errors=True)

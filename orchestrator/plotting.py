@@ -23,74 +23,49 @@ PANELS = {
     "torque": ("torque [N m]", [
         ("plant.T_ext", "external torque", "-"), ("plant.M_muscles", "muscle moment", "-"),
         ("plant.M_joint", "joint moment", "--")]),
+    "ideal": ("angle [rad]", [("ideal.phi", "φ = φ_d + e(t)", "-")]),
     "t1": ("T1 acceleration [m/s²]", [("plant.a_T1_x", "a_T1,x", "-"), ("plant.a_T1_z", "a_T1,z", "--")]),
 }
 
 
 def plot_result(result, path, title="", panels=("angle", "input", "activation"), extra=None):
-    """Write a PNG of the run; panels whose signals were not recorded are skipped.
+    """Write a PNG of one run; panels whose signals were not recorded are skipped.
 
     ``extra(fig, axes)`` may draw more (e.g. volunteer corridors).
     """
-    names = set(result.names)
-    shown = [p for p in panels if any(s in names for s, _, _ in PANELS[p][1])]
-    if not shown:
-        shown = []
-    fig, axes = plt.subplots(max(1, len(shown)), 1, figsize=(7.5, 2.2 * max(1, len(shown)) + 0.6),
-                             sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    t = result["time"]
-    for ax, p in zip(axes, shown):
-        label, signals = PANELS[p]
-        for s, lab, style in signals:
-            if s in names:
-                ax.plot(t, result[s], style, label=lab, lw=1.2)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    if title:
-        axes[0].set_title(textwrap.fill(title, 95), fontsize=9)
-    if result.error is not None:
-        axes[0].text(0.01, 0.95, f"STOPPED: {result.error}", transform=axes[0].transAxes,
-                     color="red", fontsize=7, va="top")
-    if extra is not None:
-        extra(fig, axes)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plot_family({"": result}, path, title, panels, extra)
 
 
-PANELS["ideal"] = ("angle [rad]", [("ideal.phi", "φ = φ_d + e(t)", "-")])
 _STYLES = ("-", "--", ":", "-.")
 
 
 def plot_family(results, path, title="", panels=("angle", "input", "activation"), extra=None,
                 xlim=None):
-    """Overlay the runs of a scenario family ({label: Result}), one colour per run.
+    """Overlay runs ({label: Result}) panel by panel.
 
-    Within a panel the first signal is drawn solid, the next dashed, dotted...
+    One run: each signal in its own colour and style.  Several: one colour per
+    run, the first signal of a panel solid, the next dashed, dotted...
     """
-    if len(results) == 1:
-        (label, result), = results.items()
-        return plot_result(result, path, title, panels, extra)
     names = set().union(*(set(r.names) for r in results.values()))
     shown = [p for p in panels if any(s in names for s, _, _ in PANELS[p][1])]
     fig, axes = plt.subplots(max(1, len(shown)), 1, figsize=(7.5, 2.2 * max(1, len(shown)) + 0.8),
                              sharex=True, squeeze=False)
     axes = axes[:, 0]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    single = len(results) == 1
     for ax, p in zip(axes, shown):
         label, signals = PANELS[p]
         for i, (run_label, r) in enumerate(results.items()):
-            present = [(s, lab) for s, lab, _ in signals if s in r.names]
-            for j, (s, lab) in enumerate(present):
-                ax.plot(r["time"], r[s], _STYLES[j % 4], color=colours[i % len(colours)], lw=1.1,
-                        label=f"{run_label}: {lab}" if j == 0 or i == 0 else None)
+            present = [(s, lab, st) for s, lab, st in signals if s in r.names]
+            for j, (s, lab, st) in enumerate(present):
+                if single:
+                    ax.plot(r["time"], r[s], st, label=lab, lw=1.2)
+                else:
+                    ax.plot(r["time"], r[s], _STYLES[j % 4], color=colours[i % len(colours)],
+                            lw=1.1, label=f"{run_label}: {lab}" if j == 0 or i == 0 else None)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=6, ncol=2)
+        ax.legend(loc="best", fontsize=8 if single else 6, ncol=1 if single else 2)
     axes[-1].set_xlabel("time [s]")
     if xlim:
         axes[-1].set_xlim(*xlim)
@@ -98,8 +73,9 @@ def plot_family(results, path, title="", panels=("angle", "input", "activation")
         axes[0].set_title(textwrap.fill(title, 95), fontsize=9)
     for i, (run_label, r) in enumerate(results.items()):
         if r.error is not None:
-            axes[0].text(0.01, 0.95 - 0.08 * i, f"{run_label} STOPPED: {r.error}",
-                         transform=axes[0].transAxes, color="red", fontsize=6, va="top")
+            axes[0].text(0.01, 0.95 - 0.08 * i, f"{run_label + ' ' if run_label else ''}STOPPED: "
+                         f"{r.error}", transform=axes[0].transAxes, color="red", fontsize=6,
+                         va="top")
     if extra is not None:
         extra(fig, axes)
     fig.tight_layout()

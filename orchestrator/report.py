@@ -214,7 +214,9 @@ def figure_for(name, runs, out):
     xlim = None
     if name.startswith("impact_"):
         xlim = (0.9, scn.stop)
-    plot_family(mine, path, title=f"{scn.figure}: {scn.description}", panels=scn.plot,
+    title = scn.description if scn.description.startswith(scn.figure) else \
+        f"{scn.figure}: {scn.description}"
+    plot_family(mine, path, title=title, panels=scn.plot,
                 extra=EXTRAS.get(name), xlim=xlim)
     return path.name
 

@@ -69,10 +69,13 @@ def test_k2_search_finds_a_finite_threshold(fmus):
     assert report.threshold(rows) == 2560.0 or report.threshold(rows) == 10240.0
 
 
-def test_torque_pulse_is_rejected_and_position_recovered(fmus):
-    m = peak("pulse_plus50", "setpoint 0")
-    assert 0.1 < m["peak_deflection"] < 1.5 and 0.25 < m["time_of_peak"] < 0.5
-    assert m["final_offset"] < 0.05
+def test_torque_pulses_are_rejected_and_rearward_deflects_more(fmus):
+    forward = peak("pulse_plus50", "setpoint 0")
+    rearward = peak("pulse_minus50", "setpoint 0")
+    assert 0.1 < forward["peak_deflection"] < 1.5 and 0.25 < forward["time_of_peak"] < 0.5
+    assert rearward["peak_deflection"] < -0.1
+    assert abs(rearward["peak_deflection"]) > abs(forward["peak_deflection"])   # weaker flexor
+    assert forward["final_offset"] < 0.05 and rearward["final_offset"] < 0.05
 
 
 def test_ideal_error_dynamics_is_faster_with_larger_lambda():
