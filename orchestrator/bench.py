@@ -9,7 +9,7 @@ import argparse
 import ctypes
 import time
 
-from . import build, runner
+from . import runner
 from .components import FmiComponent
 from .scenario import SYSTEM_DIR
 from .ssp import read_ssd
@@ -23,7 +23,7 @@ def best_run(mode, repeats, stop):
     return best, r.steps
 
 
-def component_costs(steps=20000, h=5e-5):
+def component_costs(steps=10000, h=5e-5):
     """µs per fmi2DoStep and per set+doStep+get of each FMU alone, wired as in the closed loop."""
     system = read_ssd(SYSTEM_DIR / "closed_loop.ssd")
     out = {}
@@ -39,16 +39,21 @@ def component_costs(steps=20000, h=5e-5):
         c.enter_init()
         c.set_values(comp.parameters)
         c.exit_init()
-        t0 = time.perf_counter()
-        for k in range(steps):
-            do_step(k * h, h)
-        t1 = time.perf_counter()
-        for k in range(steps):
-            set_inputs()
-            do_step((steps + k) * h, h)
-            get_outputs()
-        t2 = time.perf_counter()
-        out[c.model_name] = ((t1 - t0) / steps * 1e6, (t2 - t1) / steps * 1e6)
+        best_step = best_full = float("inf")
+        k0 = 0
+        for _ in range(3):                    # best of 3: this VM's timings scatter
+            t0 = time.perf_counter()
+            for k in range(k0, k0 + steps):
+                do_step(k * h, h)
+            t1 = time.perf_counter()
+            for k in range(k0 + steps, k0 + 2 * steps):
+                set_inputs()
+                do_step(k * h, h)
+                get_outputs()
+            t2 = time.perf_counter()
+            k0 += 2 * steps
+            best_step, best_full = min(best_step, t1 - t0), min(best_full, t2 - t1)
+        out[c.model_name] = (best_step / steps * 1e6, best_full / steps * 1e6)
         c.close()
     return out
 

@@ -100,9 +100,17 @@ def cmd_run(args):
         raise SystemExit(f"headneck run: {failed} (recorded up to there: {out / 'results.csv'})")
     print(f"{result.steps} steps of {scn.step:g} s in {result.wall_time:.2f} s "
           f"({result.wall_time / scn.stop:.2f} s per simulated second)")
+    values = {}
     for name, value, unit, spec in outcome.metrics:
+        values[name] = value
         thesis = f"   [thesis: {spec['thesis']}]" if "thesis" in spec else ""
         print(f"  {name:<24} {value:10.4g} {unit}{thesis}")
+    ops = {"<": float.__lt__, ">": float.__gt__, "<=": float.__le__, ">=": float.__ge__}
+    for claim in scn.claims:              # those a single run can decide
+        if claim.get("op") in ops and "value" in claim and "other" not in claim:
+            ok = ops[claim["op"]](float(values[claim["metric"]]), float(claim["value"]))
+            print(f"  thesis: {claim['text']} -> {'reproduced' if ok else 'differs'} "
+                  f"({claim['metric']} {values[claim['metric']]:.4g} {claim['op']} {claim['value']})")
 
 
 def cmd_export(args):

@@ -25,7 +25,6 @@ import time as _time
 import numpy as np
 
 from .components import ComponentError, FmiComponent, InProcessComponent
-from .ssp import Connection
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 MODES = ("fmi", "inprocess")

@@ -25,7 +25,7 @@ SK = 0.54          # force-length width [-]
 CESH = 0.25        # shortening curvature of force-velocity [-]
 CESHL = 0.075      # lengthening curvature [-]
 CEML = 1.5         # eccentric force ceiling [-]
-PEMAX = 0.80       # strain at which PE reaches Fmax... as MADYMO defines it [-]
+PEMAX = 0.80       # MADYMO PE strain parameter: C2 = PES/PEMAX [-]
 PES = 10.0         # PE shape [-]
 
 # Deck joint table "neck lower joint flexion" (model-spec §2.3), = 10·φ·|φ| at the nodes.

@@ -10,7 +10,7 @@ from fmpy.validation import validate_fmu
 from orchestrator import runner
 from orchestrator.export import export
 from orchestrator.master import simulate
-from orchestrator.scenario import SYSTEM_DIR, load
+from orchestrator.scenario import SYSTEM_DIR
 from orchestrator.ssp import read_ssd
 
 FMU_NAMES = ["NeckPlant", "DelayLine", "NeckObserver", "SMCController"]

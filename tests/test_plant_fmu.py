@@ -26,7 +26,7 @@ def run(stepper, fmu, T, h, params=None, inputs=None, names=("phi", "phi_dot")):
 def static_moment_without_muscle_force(phi):
     """Gravity + joint table + passive muscle forces at rest, A = 0 (independent of the FMU)."""
     p = ph.PlantParameters()
-    m = g_moment = G * (S_X * math.cos(phi) + S_Z * math.sin(phi))
+    m = G * (S_X * math.cos(phi) + S_Z * math.sin(phi))
     m -= ph.joint_table_moment(phi)
     for geom, fmax in ((ph.FLEXOR, 1100.0), (ph.EXTENSOR, 2500.0)):
         L, arm = ph.muscle_path(phi, *geom.origin, *ph.insertion_from_pivot(geom), *ph.PIVOT)
