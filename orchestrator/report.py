@@ -66,7 +66,7 @@ SEARCHES = {
         parameter="observer.K2", values=[10.0 * 2 ** n for n in range(12)],
         criterion="unstable when the run diverges (|φ| > 3 rad) or the angle still oscillates "
                   "by more than 0.05 rad peak-to-peak in the last 0.5 s of a 1.5 s run",
-        thesis="k2 = 2560 unstable, 1280 stable (selected)"),
+        thesis="k2 = 2560 unstable, 1280 stable (selected)", thesis_threshold=1280.0),
     "fig4_6_k2_search": dict(
         title="Sec 4.6: delayed position + velocity observer, k1 = 1, k2 doubled from 10",
         base={"observer.measurement": "posvel", "observer.K1": 1.0},
@@ -75,7 +75,7 @@ SEARCHES = {
                   "not smooth: RMS of its second difference > 5 % of its RMS first difference "
                   "(per recorded 1 ms sample) over the run",
         rough_limit=0.05,
-        thesis="k2 = 320 non-smooth velocity estimate, 160 feasible"),
+        thesis="k2 = 320 non-smooth velocity estimate, 160 feasible", thesis_threshold=160.0),
 }
 
 
@@ -311,7 +311,9 @@ def generate(out, processes=None, names=None, log=print):
             lines.append(f"| {r['value']:g} | {r['p2p']:.3g} | {r['rough']:.3g} | {v} |")
         lines += ["", f"**Largest k2 before the doubling fails: {last:g}** "
                   f"(thesis: {spec['thesis']}).", ""]
-        summary.append((n, spec["thesis"], f"threshold {last}", "see table"))
+        verdict = "reproduced" if last == spec["thesis_threshold"] else "differs"
+        summary.append((spec["title"].split(":")[0], spec["thesis"],
+                        f"last feasible k2 = {last:g}", verdict))
     lines += ["## Summary", "", "| figure | thesis says | ours | verdict |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in summary]
     (out / "report.md").write_text("\n".join(lines) + "\n")
