@@ -309,11 +309,12 @@ def generate(out, processes=None, names=None, log=print):
             v = ("feasible" if r["feasible"] else "not smooth" if r["stable"] else
                  "diverged" if r["error"] else "oscillates")
             lines.append(f"| {r['value']:g} | {r['p2p']:.3g} | {r['rough']:.3g} | {v} |")
-        lines += ["", f"**Largest k2 before the doubling fails: {last:g}** "
+        found = f"{last:g}" if last is not None else "none (the first value fails)"
+        lines += ["", f"**Largest k2 before the doubling fails: {found}** "
                   f"(thesis: {spec['thesis']}).", ""]
         verdict = "reproduced" if last == spec["thesis_threshold"] else "differs"
         summary.append((spec["title"].split(":")[0], spec["thesis"],
-                        f"last feasible k2 = {last:g}", verdict))
+                        f"last feasible k2 = {found}", verdict))
     lines += ["## Summary", "", "| figure | thesis says | ours | verdict |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in summary]
     (out / "report.md").write_text("\n".join(lines) + "\n")
