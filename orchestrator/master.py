@@ -208,14 +208,14 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
         if comp not in comps or var not in comps[comp].variables:
             raise ConfigurationError(f"record {name!r}: no such variable in system {system.name}")
         if comps[comp].variables[var][1] == "output" and var not in outputs[comp]:
-            recorded[comp].append(var)
+            if var not in recorded[comp]:
+                recorded[comp].append(var)
         elif comps[comp].variables[var][1] == "input" and var not in inputs[comp]:
             raise ConfigurationError(f"record {name!r}: an input that is neither connected nor "
                                      "stimulated has no signal to record")
         elif comps[comp].variables[var][1] not in ("input", "output"):
             raise ConfigurationError(f"record {name!r}: only inputs and outputs can be recorded")
     for name in limits:
-        comp, _, var = name.partition(".")
         if name not in record:
             raise ConfigurationError(f"limit on {name!r}: the variable must also be recorded")
 
