@@ -185,5 +185,20 @@ def main(argv=None):
     args.func(args)
 
 
+def entry():
+    """The console script: main(), then leave without pythonfmu's exit-time crash."""
+    from .components import leave_process
+    try:
+        main()
+        code = 0
+    except SystemExit as err:
+        if isinstance(err.code, str):
+            print(err.code, file=sys.stderr)
+            code = 1
+        else:
+            code = err.code or 0
+    leave_process(code)
+
+
 if __name__ == "__main__":
-    main()
+    entry()
