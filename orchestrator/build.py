@@ -4,8 +4,9 @@ Each slave script imports its shared modules from the repo packages
 (``from plant_src import physics``).  At build time those modules are copied
 into a package whose name is unique to the FMU *and* to the content of the
 build (``_hn_neckplant_3f2a9c1b``), and the script's imports are rewritten to
-it.  All pythonfmu FMUs in one process share one ``sys.modules``; with unique
-names an FMU can never run another FMU's (or another build's) copy.
+it; the script itself is bundled as ``neck_plant_3f2a9c1b.py``.  All pythonfmu
+FMUs in one process share one ``sys.modules``; with unique names an FMU can
+never run another FMU's (or another build's) copy.
 """
 from dataclasses import dataclass
 import hashlib
@@ -65,8 +66,11 @@ def bundle_of(src):
     return seen
 
 
+SCHEME = b"headneck-build-2"      # bump when the bundling itself changes: forces a rebuild
+
+
 def _digest(files, extra=b""):
-    h = hashlib.sha256(extra)
+    h = hashlib.sha256(SCHEME + extra)
     for f in files:
         h.update(f.encode())
         h.update((ROOT / f).read_bytes())
@@ -103,7 +107,8 @@ def build_one(src, dest=FMU_DIR, resources=(), force=False, log=print):
         (pkg_dir / "__init__.py").write_text(f'"""Modules bundled into {src.name} (build {digest[:8]})."""\n')
         for f in files[1:]:
             (pkg_dir / Path(f).name).write_text(_rewrite((ROOT / f).read_text(), package))
-        script = tmp / Path(src.script).name
+        # the slave module (pythonfmu imports it by this stem) is build-unique too
+        script = tmp / f"{Path(src.script).stem}_{digest[:8]}.py"
         script.write_text(_rewrite((ROOT / src.script).read_text(), package))
         for r in resources:
             shutil.copy2(r, tmp / Path(r).name)

@@ -100,6 +100,9 @@ def test_two_instances_of_one_fmu_and_all_fmus_share_a_process(fmus):
     bundles = {m.split(".")[0] for m in sys.modules if m.startswith("_hn_")}
     assert {"_hn_neckplant", "_hn_delayline", "_hn_neckobserver", "_hn_smccontroller"} <= {
         b.rsplit("_", 1)[0] for b in bundles}
+    # ... and its slave module under a build-unique name (script stem + build hash)
+    for stem in ("neck_plant", "delay_line", "smc_controller"):
+        assert any(m.startswith(stem + "_") and len(m) == len(stem) + 9 for m in sys.modules), stem
     # two plants with different parameters in one process stay independent
     system = read_ssd(SYSTEM_DIR / "passive.ssd")
     a = simulate(system, 0.3, record=["plant.phi"], parameters={"plant": {"phi0": 0.2}})
