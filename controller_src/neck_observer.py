@@ -118,7 +118,7 @@ class NeckObserver(Fmi2Slave):
         self._x = [phi + h * (w - self.K1 * sp), w + h * acc,
                    Ef + h * (self.u_flex - Ef) / self.tau_e, Af + h * (Ef - Af) / tf,
                    Ee + h * (self.u_ext - Ee) / self.tau_e, Ae + h * (Ee - Ae) / te]
-        if not all(math.isfinite(x) for x in self._x):
+        if not math.isfinite(sum(self._x)):      # nan/inf in any state propagate to the sum
             self.log(f"estimate became non-finite at t = {current_time + h!r} s", Fmi2Status.error)
             return False
         self.e_pos, self.e_vel = ep, ev

@@ -124,7 +124,7 @@ class NeckPlant(Fmi2Slave):
         y, rhs = self._y, self._rhs
         for _ in range(n):
             y = physics.rk4_step(rhs, y, h, inputs)
-        if not all(math.isfinite(x) for x in y):
+        if not math.isfinite(sum(y)):       # one check for all six states (nan/inf propagate)
             self.log(f"state became non-finite at t = {current_time + step_size!r} s: {y}",
                      Fmi2Status.error)
             return False
