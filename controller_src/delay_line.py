@@ -1,24 +1,19 @@
 """DelayLine: the 25 ms sensory feedback delay as a two-channel FMI 2.0 slave."""
 from pythonfmu import Fmi2Slave
-from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
 from plant_src import fmi_interface
-from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+from plant_src.fmi_interface import (Var, declare, init_guard, restore, snapshot,
                                      step_guard)
 
 
+@fmi_interface.slave("Two-channel sensory delay: lag2 (CNTRH3), exact transport or Pade")
 class DelayLine(Fmi2Slave):
     """Two delayed channels y1 = D[u1], y2 = D[u2] (methods: see lti.py).
 
     Before the first step each channel sits in steady state at its input
     value at initialisation.  A delay of 0 passes the input straight through.
     """
-
-    description = "Two-channel sensory delay: lag2 (CNTRH3), exact transport or Pade"
-    author = "headneck"
-    version = "0.1"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
 
     INTERFACE = (
         Var("u1", "input", "1", 0.0, "channel 1 input (e.g. joint angle, any unit)"),
@@ -38,12 +33,6 @@ class DelayLine(Fmi2Slave):
         super().__init__(**kwargs)
         declare(self, self.INTERFACE)
         self._channels = ()
-
-    get_real = fmi_interface.get_real
-    set_real = fmi_interface.set_real
-
-    def to_xml(self, model_options=None):
-        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     @init_guard
     def exit_initialization_mode(self):

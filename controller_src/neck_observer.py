@@ -3,15 +3,15 @@ import math
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
-from pythonfmu.default_experiment import DefaultExperiment
 
 from controller_src.lti import METHODS, Delay
 from plant_src import physics
 from plant_src import fmi_interface
-from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+from plant_src.fmi_interface import (Var, declare, init_guard, restore, snapshot,
                                      step_guard)
 
 
+@fmi_interface.slave("Sliding mode observer of the head-neck state (internal representation)")
 class NeckObserver(Fmi2Slave):
     """Sliding mode observer with the internal model of model-spec §5.2.
 
@@ -22,11 +22,6 @@ class NeckObserver(Fmi2Slave):
     CNTRH3, τ switched by the sign of the *estimated* muscle velocity.
     ``phi_ddot_hat`` is ACCH: model acceleration including the correction.
     """
-
-    description = "Sliding mode observer of the head-neck state (internal representation)"
-    author = "headneck"
-    version = "0.1"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
 
     INTERFACE = (
         Var("phi_meas", "input", "rad", 0.0, "measured (delayed) joint angle"),
@@ -76,12 +71,6 @@ class NeckObserver(Fmi2Slave):
         self._x = [0.0] * 6           # φ^, ω^, E_f, A_f, E_e, A_e
         self._F = self._vf = self._ve = 0.0
         self._delays = ()
-
-    get_real = fmi_interface.get_real
-    set_real = fmi_interface.set_real
-
-    def to_xml(self, model_options=None):
-        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     @init_guard
     def exit_initialization_mode(self):

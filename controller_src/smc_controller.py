@@ -2,13 +2,13 @@
 import math
 
 from pythonfmu import Fmi2Slave
-from pythonfmu.default_experiment import DefaultExperiment
 
 from plant_src import fmi_interface
-from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+from plant_src.fmi_interface import (Var, declare, init_guard, restore, snapshot,
                                      step_guard)
 
 
+@fmi_interface.slave("Sliding mode controller of the head-neck angle (stretch reflex)")
 class SMCController(Fmi2Slave):
     """Sliding mode control on the controller model of Eq 3.1 (model-spec §4).
 
@@ -22,11 +22,6 @@ class SMCController(Fmi2Slave):
     u > 0 drives the flexor, u < 0 the extensor.  Step order as CNTRH3 step
     8-9: the new u uses the old x1, then x1 integrates the *previous* u.
     """
-
-    description = "Sliding mode controller of the head-neck angle (stretch reflex)"
-    author = "headneck"
-    version = "0.1"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
 
     INTERFACE = (
         Var("phi", "input", "rad", 0.0, "joint angle (estimated or true)"),
@@ -60,12 +55,6 @@ class SMCController(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         declare(self, self.INTERFACE)
-
-    get_real = fmi_interface.get_real
-    set_real = fmi_interface.set_real
-
-    def to_xml(self, model_options=None):
-        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     @init_guard
     def exit_initialization_mode(self):

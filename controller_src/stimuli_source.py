@@ -13,10 +13,9 @@ import math
 import os
 
 from pythonfmu import Fmi2Slave
-from pythonfmu.default_experiment import DefaultExperiment
 
 from plant_src import fmi_interface
-from plant_src.fmi_interface import Var, annotate, declare, init_guard, restore, snapshot, step_guard
+from plant_src.fmi_interface import Var, declare, init_guard, restore, snapshot, step_guard
 
 CSV_NAME = "stimuli.csv"
 
@@ -109,15 +108,12 @@ def grid_time(start, t, h):
     return tg if abs(tg - (t + h)) <= 1e-9 * h else t + h
 
 
+@fmi_interface.slave("Piecewise-linear stimuli from resources/stimuli.csv")
 class Stimuli(Fmi2Slave):
     """Table-driven source: one Real output per CSV column (unit-less, see the
     scenario for their meaning), plus nothing else."""
 
-    description = "Piecewise-linear stimuli from resources/stimuli.csv"
     INPUTS = ()
-    author = "headneck"
-    version = "0.1"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -128,12 +124,6 @@ class Stimuli(Fmi2Slave):
                                for i, n in enumerate(self._names))
         declare(self, self.INTERFACE)
         self._start = 0.0
-
-    get_real = fmi_interface.get_real
-    set_real = fmi_interface.set_real
-
-    def to_xml(self, model_options=None):
-        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._start = start_time

@@ -114,6 +114,30 @@ def set_real(slave, vrs, values):
         raise TypeError(f"Variable with valueReference={err.args[0]} is not of type Real!") from None
 
 
+def slave(description):
+    """Class decorator for a headneck slave: model description, default experiment
+    (0..1 s, step 5e-5 s), the fast get_real/set_real and the unit-annotated
+    ``to_xml``.  A decorator, not a base class: pythonfmu picks the slave class of
+    a script by its inheritance depth."""
+    from pythonfmu.default_experiment import DefaultExperiment
+
+    def wrap(cls):
+        cls.description = description
+        cls.author = "headneck"
+        cls.version = "0.1"
+        cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
+        cls.get_real = get_real
+        cls.set_real = set_real
+
+        def to_xml(self, model_options=None):
+            return annotate(super(cls, self).to_xml(model_options or {}), self.INTERFACE)
+
+        cls.to_xml = to_xml
+        return cls
+
+    return wrap
+
+
 def annotate(root, interface):
     """Add units, unit definitions and choice lists to pythonfmu's model description.
 

@@ -8,27 +8,22 @@ import math
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
-from pythonfmu.default_experiment import DefaultExperiment
 
 from plant_src import physics
 from plant_src import fmi_interface
-from plant_src.fmi_interface import (Var, annotate, declare, init_guard, restore, snapshot,
+from plant_src.fmi_interface import (Var, declare, init_guard, restore, snapshot,
                                      step_guard)
 
 _D = physics.PlantParameters()
 
 
+@fmi_interface.slave("One-pivot neuromuscular head-neck plant (pendulum + 2 Hill muscles)")
 class NeckPlant(Fmi2Slave):
     """One-pivot head-neck plant (model-spec §2-§3).
 
     Signs: φ > 0 flexion; torques + flexing; a_T1 positive forward/up and
     gravity-free (the plant adds gravity); arms signed, + flexing.
     """
-
-    description = "One-pivot neuromuscular head-neck plant (pendulum + 2 Hill muscles)"
-    author = "headneck"
-    version = "0.1"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=5e-5)
 
     INTERFACE = (
         Var("u_flex", "input", "1", 0.0, "neural excitation input of the flexor, 0..1 (clipped)"),
@@ -101,12 +96,6 @@ class NeckPlant(Fmi2Slave):
         self._build()
         self._held = (0.0, 0.0, 0.0, -self.g, 0.0)
         self._sig = None
-
-    get_real = fmi_interface.get_real
-    set_real = fmi_interface.set_real
-
-    def to_xml(self, model_options=None):
-        return annotate(super().to_xml(model_options or {}), self.INTERFACE)
 
     # --- FMI life cycle ---------------------------------------------------
     @init_guard
