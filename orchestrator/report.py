@@ -253,7 +253,8 @@ def generate(out, processes=None, names=None, log=print):
     (out / "data").mkdir(exist_ok=True)
     for r in runs:
         if r.result is not None:
-            slug = "".join(c if c.isalnum() else "_" for c in r.variant).strip("_")
+            label = r.variant.replace("+", "plus").replace("-", "minus")
+            slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
             r.result.to_csv(out / "data" / f"{r.scenario}{'__' + slug if slug else ''}.csv")
     for name in names:
         scn = load(name)
