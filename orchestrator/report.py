@@ -222,7 +222,9 @@ def figure_for(name, runs, out):
 
 
 # --- the report ----------------------------------------------------------------------------
-def generate(out, processes=None, names=None, log=print):
+def generate(out, processes=None, names=None, log=print, searches=True):
+    """Run ``names`` (default: every scenario) and, with ``searches``, the gain
+    searches; write ``out/report.md``.  Returns (path, runs, summary)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = names or list(available())
@@ -236,9 +238,12 @@ def generate(out, processes=None, names=None, log=print):
             log(f"\r[{i:3d}/{len(jobs)}] {r.scenario} {r.variant} "
                 f"({time.perf_counter() - t0:5.1f} s)", end="", flush=True)
         log("")
-        log("searches: Sec 4.1b, 4.5, 4.6 ...", flush=True)
-        delay_rows, delay_best = search_delay_gains(pool)
-        searches = {n: run_search(n, pool) for n in SEARCHES}
+        if searches:
+            log("searches: Sec 4.1b, 4.5, 4.6 ...", flush=True)
+            delay_rows, delay_best = search_delay_gains(pool)
+            searches = {n: run_search(n, pool) for n in SEARCHES}
+        else:
+            searches = {}
     def _rank(r):
         order = [v["label"] for v in load(r.scenario).variants]
         return names.index(r.scenario), order.index(r.variant) if r.variant in order else -1
@@ -286,21 +291,11 @@ def generate(out, processes=None, names=None, log=print):
                 lines.append(f"| {c['text']} | {text} | **{verdict}** |")
                 summary.append((scn.figure or name, c["text"], text, verdict))
             lines.append("")
-    # Table 5.1
-    lines += ["## Table 5.1 next to the thesis and the volunteers", "",
-              "| test | ours [N m] | thesis [N m] | volunteers [N m] |", "|---|---|---|---|"]
-    for r in runs:
-        if r.scenario == "strength":
-            ref, vol = THESIS_STRENGTH.get(r.variant, (math.nan, ""))
-            lines.append(f"| {r.variant} | {abs(r.metrics.get('strength', math.nan)):.1f} | {ref:g} | {vol} |")
-    lines += ["", "Criterion (thesis Ch 5.2): the external torque, rising at 10 N m/s from 0.5 s, "
-              "at which the resisting muscle reaches full activation (A >= 0.99); beyond it the "
-              "controller cannot hold the position and the head yields (the run ends at |φ| > "
-              "0.5 rad). Quasi-static: the ramp takes > 2 s, the loop's bandwidth is ~30 rad/s.",
-              ""]
-    # searches
-    lines += ["## Sec 4.1b: reduced gains with 25 ms delay and no observer", "",
-              search_delay_text(delay_rows, delay_best), ""]
+    if "strength" in names:
+        lines += table_5_1(runs)
+    if searches:
+        lines += ["## Sec 4.1b: reduced gains with 25 ms delay and no observer", "",
+                  search_delay_text(delay_rows, delay_best), ""]
     for n, (rows, last) in searches.items():
         spec = SEARCHES[n]
         lines += [f"## {spec['title']}", "", f"Criterion: {spec['criterion']}.", "",
@@ -320,6 +315,22 @@ def generate(out, processes=None, names=None, log=print):
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in summary]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     return out / "report.md", runs, summary
+
+
+def table_5_1(runs):
+    """Our strength next to the thesis and the volunteers (markdown lines)."""
+    lines = ["## Table 5.1 next to the thesis and the volunteers", "",
+             "| test | ours [N m] | thesis [N m] | volunteers [N m] |", "|---|---|---|---|"]
+    for r in runs:
+        if r.scenario == "strength":
+            ref, vol = THESIS_STRENGTH.get(r.variant, (math.nan, ""))
+            lines.append(f"| {r.variant} | {abs(r.metrics.get('strength', math.nan)):.1f} | {ref:g} | {vol} |")
+    lines += ["", "Criterion (thesis Ch 5.2): the external torque, rising at 10 N m/s from 0.5 s, "
+              "at which the resisting muscle reaches full activation (A >= 0.99); beyond it the "
+              "controller cannot hold the position and the head yields (the run ends at |φ| > "
+              "0.5 rad). Quasi-static: the ramp takes > 2 s, the loop's bandwidth is ~30 rad/s.",
+              ""]
+    return lines
 
 
 def search_delay_text(rows, best):

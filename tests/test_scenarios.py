@@ -83,3 +83,34 @@ def test_ideal_error_dynamics_is_faster_with_larger_lambda():
     assert rise[0] > rise[1] > rise[2]
     # 10-90 % rise of (1 + λt)e^(−λt): 3.3577/λ (analytic, independent of the code)
     assert rise[2] == pytest.approx(3.3577 / 30, abs=1.5e-3)
+
+
+def test_report_writes_figures_tables_claims_and_csvs(fmus, tmp_path):
+    names = ["error_dynamics", "drop_damped", "impact_jari4"]
+    path, runs, summary = report.generate(tmp_path, processes=2, names=names, searches=False,
+                                          log=lambda *a, **k: None)
+    text = path.read_text()
+    for name in names:
+        assert f"`{name}`" in text and (tmp_path / f"{name}.png").exists()
+    assert len(list((tmp_path / "data").glob("*.csv"))) == 3 + 1 + 4     # every run's CSV
+    verdicts = {said: verdict for _, said, _, verdict in summary}
+    assert verdicts["active restrains the head surprisingly well"] == "reproduced"
+    assert all(not r.error for r in runs)
+
+
+def test_cli_list_and_export(fmus, tmp_path):
+    import subprocess
+    import sys
+    import zipfile
+    out = subprocess.run([sys.executable, "-m", "orchestrator.cli", "list"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0 and all(name in out.stdout for name in available())
+    ssp = tmp_path / "p.ssp"
+    out = subprocess.run([sys.executable, "-m", "orchestrator.cli", "export", "pulse_plus50",
+                          "--out", str(ssp), "--set", "observer.K2=320"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr
+    with zipfile.ZipFile(ssp) as z:
+        z.extract("SystemStructure.ssd", tmp_path)
+    from orchestrator.ssp import read_ssd
+    assert read_ssd(tmp_path / "SystemStructure.ssd").components["observer"].parameters["K2"] == 320.0
