@@ -79,6 +79,7 @@ class NeckObserver(Fmi2Slave):
                         Delay(self.delay, self.method, self.order))
         self._delays[0].reset(self.phi_hat0)
         self._delays[1].reset(self.phi_dot_hat0)
+        self._decide()
         self._evaluate()
         self._publish(0.0)
 
@@ -90,13 +91,13 @@ class NeckObserver(Fmi2Slave):
         # errors between the equally delayed estimate and the delayed measurement
         ep = dp.y - self.phi_meas
         ev = dv.y - self.phi_dot_meas
-        if self.switching == "sat":
+        if self._sat:
             sp = ep if -1.0 <= ep <= 1.0 else math.copysign(1.0, ep)
             sv = ev if -1.0 <= ev <= 1.0 else math.copysign(1.0, ev)
         else:
             sp = math.copysign(1.0, ep) if ep else 0.0
             sv = math.copysign(1.0, ev) if ev else 0.0
-        if self.measurement == "pos":
+        if self._pos_only:
             sv = sp
         F = self._F
         acc = F - self.K2 * sv
@@ -117,6 +118,11 @@ class NeckObserver(Fmi2Slave):
         self._publish(self.K2 * sv)
         return True
 
+    def _decide(self):
+        """Fixed string parameters, decided once, not on every 0.05 ms step."""
+        self._sat = self.switching == "sat"
+        self._pos_only = self.measurement == "pos"
+
     def _evaluate(self):
         """Internal-model acceleration and muscle velocities at the current estimate."""
         phi, w, _, Af, _, Ae = self._x
@@ -136,6 +142,7 @@ class NeckObserver(Fmi2Slave):
         state = dict(state)
         delays = state.pop("_delays")
         restore(self, state)
+        self._decide()
         self._delays = tuple(Delay(self.delay, self.method, self.order) for _ in delays)
         for d, s in zip(self._delays, delays):
             d.set_state(s)

@@ -249,12 +249,12 @@ class InProcessComponent(_LifeCycle):
 
     def _drain(self):
         for m in self.slave.log_queue:
-            self.messages.append((m.status.name.capitalize(), m.msg))
+            self.messages.append((STATUS[int(m.status)], m.msg))
         self.slave.log_queue.clear()
 
     def last_message(self):
         self._drain()
-        return "; ".join(m for s, m in self.messages[-3:] if s != "Ok")
+        return "; ".join(m for s, m in self.messages[-3:] if s != "OK")
 
     def _call(self, what, fn, *args):
         try:

@@ -308,10 +308,7 @@ def _run(system, comps, order, algorithm, values, stimuli, record, record_interv
     for n in order:
         comps[n].enter_init()
     for n in order:
-        try:
-            comps[n].set_values(values[n])
-        except ComponentError as err:
-            raise ConfigurationError(str(err)) from None
+        comps[n].set_values(values[n])      # a ComponentError: ConfigurationError in simulate()
     for n, in_vals, links, stims, set_inputs, do_step, get_outputs in plan:
         get_outputs()       # start values of the outputs
     for n, in_vals, links, stims, set_inputs, do_step, get_outputs in plan:
