@@ -32,7 +32,10 @@ by its nanny; its task is rescheduled once (scheduler setting
 ``distributed.scheduler.allowed-failures = 1``, set here for a LocalCluster;
 set it in the scheduler's configuration for your own cluster); a batch that
 died twice is rerun one run per task, and a single run that died twice is
-yielded as ``KilledWorker``.  The local cluster's
+yielded as ``KilledWorker``.  A worker that a signal reached removes its FMU
+folders and makes no new one (``_remove_fmus_on_signals``): the runs it had not
+finished then come back as :class:`HandedBack` and run again on another worker
+(at most :data:`MAX_HANDED_BACK` times each).  The local cluster's
 workers also run without dask's statistical profiler (its hour of call-tree
 history grew a worker by ~15 KiB per short run); for your own workers set
 ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``.
@@ -218,6 +221,7 @@ def _remove_fmus_on_signals():
                 # Ctrl-C reached a nanny's worker process: its nanny and client got it too
                 # and close it (SIGTERM); asyncio's KeyboardInterrupt here would only print
                 # the traceback of the worker's event loop
+                _end_unless_closed(CLOSING_GRACE_S)
                 return None
             if callable(earlier):
                 return earlier(signum, frame)
@@ -230,6 +234,22 @@ def _remove_fmus_on_signals():
             signal.signal(signum, handler)
         except ValueError:      # not the main thread (no worker process of ours)
             return
+
+
+CLOSING_GRACE_S = 3.0       # s a nanny's worker that got SIGINT waits to be closed
+
+
+def _end_unless_closed(seconds):
+    """End this worker process (SIGTERM to itself: the handler above, then the process
+    ends) ``seconds`` from now unless it is closed before.  A SIGINT that reached a nanny's
+    worker alone (``kill -INT PID``; Ctrl-C reaches its nanny and client too, which close
+    it at once) would leave it up, refusing every run: ended, its nanny starts a fresh one
+    and the scheduler moves its task."""
+    import signal
+    import threading
+    timer = threading.Timer(seconds, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.daemon = True
+    timer.start()
 
 
 def _worker_plugin_class():
@@ -289,14 +309,44 @@ class Batcher:
         return max(1, min(want, MAX_BATCH, left // (4 * self.workers)))
 
 
+class HandedBack:
+    """What :func:`run_batch` gives instead of a run's result when its worker process began
+    closing (a signal removed its FMU folders, ``interrupts.remove_fmu_folders``) before or
+    while the run ran: the result cannot be trusted, so the client runs it again, on
+    another worker if there is one.  ``worker``: the closing worker's address (None outside
+    a dask worker)."""
+
+    def __init__(self, worker=None):
+        self.worker = worker
+
+    def __repr__(self):
+        return f"HandedBack({self.worker!r})"
+
+
+def _handed_back():
+    try:
+        from distributed import get_worker
+        return HandedBack(get_worker().address)
+    except (ImportError, ValueError):       # not in a dask worker
+        return HandedBack()
+
+
+MAX_HANDED_BACK = 3         # times a run is handed back before it is reported as an error
+
+
 def run_batch(fn, batch):
     """On a worker: [(index, fn(item) or its exception, seconds)] for the (index, item) pairs
     of ``batch``, in order.  An exception is retried once (as ``retries=1`` does for a
-    task); one that cannot travel back is replaced by a RuntimeError with its text."""
+    task); one that cannot travel back is replaced by a RuntimeError with its text.  A run
+    that started or ran while the process was closing gives :class:`HandedBack`."""
     import pickle
     import time
+    from orchestrator.cosim import interrupts
     out = []
     for i, item in batch:
+        if interrupts.closing:
+            out.append((i, _handed_back(), math.nan))
+            continue
         t0 = time.perf_counter()
         try:
             value = fn(item)
@@ -309,6 +359,8 @@ def run_batch(fn, batch):
                     pickle.loads(pickle.dumps(err))
                 except Exception:           # noqa: BLE001
                     value = RuntimeError(f"{type(err).__name__}: {err}")
+        if interrupts.closing:          # its FMU folders went while it ran
+            value = _handed_back()
         out.append((i, value, time.perf_counter() - t0))
     return out
 
@@ -444,7 +496,9 @@ class Engine:
         """Run ``fn(item)`` for each item on the cluster; yield (index, result) per item as
         runs finish (a batch's runs when the batch returns).  A job whose exception escaped
         ``fn`` (twice: it is retried once) or whose worker died twice yields (index,
-        exception).
+        exception).  A run handed back by a closing worker (:class:`HandedBack`) is run
+        again first, at most :data:`MAX_HANDED_BACK` times, then yielded as an
+        :class:`EngineError`.
 
         ``batch``: runs per task, or "auto" (see :class:`Batcher`: single runs first, then
         batches of about ``target_s`` seconds); ``in_flight``: tasks submitted and not yet
@@ -465,11 +519,20 @@ class Engine:
         futures = {}
         done = as_completed()
         seq = itertools.count()
-        self.stats = {"runs": len(items), "tasks": 0, "largest_batch": 0, "most_in_flight": 0}
+        handed_back = collections.Counter()
+        again = collections.deque()             # runs handed back by closing workers
+        closing = set()                          # their addresses
+        self.stats = {"runs": len(items), "tasks": 0, "largest_batch": 0, "most_in_flight": 0,
+                      "handed_back": 0}
 
-        def submit(indices):
+        def submit(indices, avoid=()):
+            # runs a closing worker handed back: preferably on the others (a closing worker
+            # is idle, so the scheduler's first choice, until it has ended)
+            others = [w for w in self.client.scheduler_info()["workers"] if w not in avoid] \
+                if avoid else []
+            where = {"workers": others, "allow_other_workers": True} if others else {}
             fut = self.client.submit(run_batch, fn, [(i, items[i]) for i in indices], retries=1,
-                                     pure=False, key=f"{key}-{tag}-{next(seq)}")
+                                     pure=False, key=f"{key}-{tag}-{next(seq)}", **where)
             futures[fut.key] = (indices, fut)
             done.add(fut)
             self.stats["tasks"] += 1
@@ -477,7 +540,10 @@ class Engine:
             self.stats["most_in_flight"] = max(self.stats["most_in_flight"], len(futures))
 
         def top_up():
-            while len(futures) < limit and (singly or todo):
+            while len(futures) < limit and (again or singly or todo):
+                if again:
+                    submit([again.popleft() for _ in range(len(again))], avoid=closing)
+                    continue
                 if singly:
                     # one at a time, alone: a run that kills its worker must not take a
                     # finished, not yet gathered result of another task down with it
@@ -501,10 +567,22 @@ class Engine:
                         out = [(indices[0], err, math.nan)]
                 except Exception as err:          # noqa: BLE001 -- the caller records it
                     out = [(i, err, math.nan) for i in indices]
+                rows = []
+                for i, value, _ in out:
+                    if isinstance(value, HandedBack):
+                        handed_back[i] += 1
+                        self.stats["handed_back"] += 1
+                        closing.add(value.worker)
+                        if handed_back[i] <= MAX_HANDED_BACK:
+                            again.append(i)
+                            continue
+                        value = EngineError(
+                            f"run {i} was handed back {handed_back[i]} times by workers that "
+                            "were closing (a signal reached them); not run again")
+                    rows.append((i, value))
                 sizer.record([s for _, _, s in out])
                 top_up()                         # the workers' next tasks before our rows
-                for i, value, _ in out:
-                    yield i, value
+                yield from rows
         finally:
             for _, fut in futures.values():     # left when the caller stops early
                 fut.cancel()
