@@ -7,7 +7,8 @@ the runs after it never started.  orchestrator/studies/engine.py reruns the batc
 (dask's allowed-failures), then each of its runs alone: the killer is reported as
 KilledWorker, every other run with its own result.
 Planted: ``singly.extend(indices[1:])`` in ``Engine.as_completed`` (the batch's first run
-is not rerun), and ``out = [(i, err, math.nan) for i in indices]`` (no run is rerun).
+is not rerun), ``out = [(i, err, math.nan) for i in indices]`` (no run is rerun), and
+no ``fut.release()`` after a task's result is gathered (run 1 runs a fourth time: 4 of 4).
 """
 import os
 import sys
@@ -43,11 +44,11 @@ def test_every_run_of_a_batch_whose_worker_died_is_rerun(tmp_path):
     assert {i: values[i] for i in (0, 1, 3, 4)} == {0: 0, 1: 10, 3: 30, 4: 40}, values
     lines = [line.split() for line in attempts.read_text().splitlines()]
     tries = {i: sum(1 for k, _ in lines if int(k) == i) for i in range(5)}
-    # the batch twice (runs 0 and 1 finish, run 2 kills), then each run alone: 0 and 1 at
-    # least three times (1 may run a fourth: its gathered result was still referenced when
-    # the killer took the worker down, and dask recomputes a lost result it holds), the
+    # the batch twice (runs 0 and 1 finish, run 2 kills), then each run alone: 0 and 1
+    # three times (a fourth would be a gathered result the engine still held when the
+    # killer took its worker down: dask recomputes a lost result a client holds), the
     # killer twice in the batch and twice alone, 3 and 4 once (never reached before)
-    assert tries[0] >= 3 and tries[1] >= 3, tries
+    assert tries[0] == 3 and tries[1] == 3, tries
     assert (tries[2], tries[3], tries[4]) == (4, 1, 1), tries
     killer_pids = [pid for k, pid in lines if int(k) == KILLER]
     assert len(set(killer_pids)) == 4               # each death took a worker process

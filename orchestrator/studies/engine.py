@@ -567,6 +567,9 @@ class Engine:
                         out = [(indices[0], err, math.nan)]
                 except Exception as err:          # noqa: BLE001 -- the caller records it
                     out = [(i, err, math.nan) for i in indices]
+                # gathered: a result still referenced here is one the scheduler recomputes
+                # when its worker dies while this generator waits for the caller
+                fut.release()
                 rows = []
                 for i, value, _ in out:
                     if isinstance(value, HandedBack):
