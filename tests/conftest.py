@@ -1,5 +1,8 @@
-"""Shared fixtures: the built FMUs and a small fmpy stepping helper."""
+"""Shared fixtures: the built FMUs and a small fmpy stepping helper; the suite's own TMPDIR."""
+import os
 from pathlib import Path
+import shutil
+import tempfile
 
 import pytest
 from fmpy import read_model_description
@@ -7,6 +10,36 @@ from fmpy.fmi2 import FMU2Slave
 
 from orchestrator import build
 from orchestrator.cosim.components import STATUS, fmi_callbacks, unzipped
+
+
+_SESSION_TMP = []
+
+
+@pytest.hookimpl(trylast=True)         # after pytest's tmp_path plugin has its factory
+def pytest_configure(config):
+    """Every temporary folder of the suite, its subprocesses' included, goes into one folder
+    removed at the end: fmpy extracts each FMU it is given into a folder of its own, and the
+    processes the tests kill (SIGKILL, os._exit) cannot remove theirs (about a thousand
+    folders a run otherwise stayed in /tmp).  Tests that check what a run leaves behind
+    give it a TMPDIR of its own, as before.  pytest's own tmp_path folders stay where pytest
+    keeps them (its last three runs), fixed before TMPDIR changes."""
+    factory = getattr(config, "_tmp_path_factory", None)
+    if factory is not None:
+        factory.getbasetemp()
+    folder = tempfile.mkdtemp(prefix="headneck-tests-")
+    _SESSION_TMP.append((folder, os.environ.get("TMPDIR")))
+    os.environ["TMPDIR"] = folder
+    tempfile.tempdir = None             # tempfile reads TMPDIR again
+
+
+def pytest_unconfigure(config):
+    folder, before = _SESSION_TMP.pop()
+    if before is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = before
+    tempfile.tempdir = None
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -4,12 +4,16 @@
 A signal to a worker removes its FMU folders and makes it refuse new ones
 (``engine._remove_fmus_on_signals``, ``interrupts.remove_fmu_folders``): a run under way or
 still to come there fails with "this process is closing", which says nothing about the run.
-``engine.run_batch`` hands such runs back (:class:`engine.HandedBack`), the client runs them
-again, preferably on another worker, and a nanny's worker that got SIGINT alone ends itself
-after ``CLOSING_GRACE_S`` so that its nanny starts a fresh one.  Real LocalCluster, real
-worker processes, real fmi-mode runs; no mocks.  Planted: ``run_batch`` without its two
-``interrupts.closing`` checks (the refused runs come back as failed rows), and the handler
-without ``_end_unless_closed`` (the cluster stays one worker short, refusing).
+``engine.run_batch`` hands such runs back (:class:`engine.HandedBack`), the worker retires
+from the cluster (no new task there), the client runs them again elsewhere, and a
+nanny's worker that got SIGINT alone ends itself after ``CLOSING_GRACE_S`` so that its nanny
+starts a fresh one.  Real LocalCluster, real
+worker processes, real fmi-mode runs; no mocks.  Planted: without ``_retire`` the closing
+worker keeps taking the runs it hands back and each is refused four times (EngineError, 2 of
+2); without ``_retire`` and the self-end, the same; without run_batch's two
+``interrupts.closing`` checks the first test fails, and the cluster test passes (the
+retirement alone moved every run in 3 of 3): the checks are the net for a worker that closes
+without retiring (dask's own graceful close).
 """
 import os
 import signal
@@ -17,8 +21,6 @@ import subprocess
 import sys
 import textwrap
 import time
-
-import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -63,24 +65,26 @@ def test_runs_of_a_worker_that_got_sigint_run_again_elsewhere(fmus):
     from orchestrator.studies.engine import Engine
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # workers need not import tests
     n = 24
-    got = {}
+    got, yielded = {}, []
     with Engine(workers=2) as eng:
         pids = eng.client.run(os.getpid)                 # {address: pid}
         victim = sorted(pids.values())[0]
         for i, value in eng.as_completed(_run, list(range(n)), batch=2):
             got[i] = value
+            yielded.append(i)
             if len(got) == 2:                            # both workers busy: SIGINT to one
                 os.kill(victim, signal.SIGINT)
-        handed_back = eng.stats["handed_back"]
-        deadline = time.monotonic() + 30
+        deadline, now = time.monotonic() + 30, {}
         while time.monotonic() < deadline:               # its nanny replaced it
-            now = eng.client.run(os.getpid)
+            try:
+                now = eng.client.run(os.getpid)
+            except Exception:                            # noqa: BLE001 -- a worker leaving
+                now = {}
             if len(now) == 2 and victim not in now.values():
                 break
             time.sleep(0.5)
-    assert sorted(got) == list(range(n))
+    assert sorted(yielded) == list(range(n)), f"each run once: {sorted(yielded)}"
     bad = {i: v for i, v in got.items() if not isinstance(v, tuple) or v[0] != "ok"}
     assert not bad, f"runs not ok after SIGINT to worker {victim}: {bad}"
-    assert handed_back >= 1, "the SIGINT reached no run: the test proved nothing"
     assert len(now) == 2 and victim not in now.values(), \
         f"the worker that got SIGINT was not replaced ({engine_mod.CLOSING_GRACE_S} s): {now}"

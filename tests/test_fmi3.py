@@ -111,7 +111,7 @@ def test_pythonfmu3_alone_misstates_variable_step_size(tmp_path):
     assert cs.get("canHandleVariableCommunicationStepSize") == "false"
 
 
-def test_fmi3_float64_starts_read_back_as_the_slaves_own_doubles(fmus3, stimuli_pair):
+def test_fmi3_float64_starts_read_back_as_the_slaves_own_doubles(fmus3, stimuli_pair, tmp_path):
     """Every Float64 start in the modelDescription is the slave's value at build time,
     exactly (pythonfmu3 alone writes 16 significant digits: 14.005814250510406 became
     14.00581425051041)."""
@@ -119,7 +119,7 @@ def test_fmi3_float64_starts_read_back_as_the_slaves_own_doubles(fmus3, stimuli_
     for name, path in fmus3.items():
         src = build.find(name)
         cls = build.slave_class(src)
-        resources = tempfile.mkdtemp(prefix="headneck_test_")
+        resources = tempfile.mkdtemp(prefix=f"{name}_", dir=tmp_path)
         for r in src.resources:
             Path(resources, Path(r).name).write_bytes((build.ROOT / r).read_bytes())
         slave = cls(instance_name="x", resources=resources)

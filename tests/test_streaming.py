@@ -39,7 +39,8 @@ def test_a_sigkilled_run_leaves_a_csv_with_every_row_recorded(fmus, tmp_path):
     rows as it records them, and a SIGKILL mid-way leaves a CSV that parses."""
     out = tmp_path / "run"
     csv = out / "results.csv"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # TMPDIR: the SIGKILL leaves the run's FMU resource folders (no exit handler runs) here
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", "step", "--stop",
                              "1e7", "--mode", "inprocess", "--out", str(out)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

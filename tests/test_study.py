@@ -18,9 +18,14 @@ from orchestrator.progress import Progress
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _env():
+def _env(tmp=None):
+    """The subprocess environment; ``tmp``: its TMPDIR, for a process the test kills or ends
+    with os._exit (no exit handler removes its FMU folders: they stay in the test's folder,
+    not in the machine's /tmp)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in [env.get("PYTHONPATH")] if p])
+    if tmp is not None:
+        env["TMPDIR"] = str(tmp)
     return env
 
 
@@ -157,7 +162,7 @@ def _comparable(rows):
 def test_resume_after_sigkill_gives_the_uninterrupted_table(tmp_path):
     cli = [sys.executable, "-m", "orchestrator.cli"]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(cli + SWEEP + ["--out", str(killed)], env=_env(), cwd=tmp_path,
+    proc = subprocess.Popen(cli + SWEEP + ["--out", str(killed)], env=_env(tmp_path), cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     runs = killed / "runs.csv"
@@ -218,7 +223,7 @@ def test_run_step_imports_no_study_libraries(tmp_path):
             "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'dask', 'distributed', "
             "'SALib', 'tqdm', 'objective_rating_metrics', 'dtwalign'}); "
             "print('HEAVY', heavy); import os; os._exit(0)")
-    r = subprocess.run([sys.executable, "-c", code], env=_env(), cwd=tmp_path,
+    r = subprocess.run([sys.executable, "-c", code], env=_env(tmp_path), cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert "HEAVY []" in r.stdout, r.stdout + r.stderr
 

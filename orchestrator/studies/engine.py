@@ -33,9 +33,10 @@ by its nanny; its task is rescheduled once (scheduler setting
 set it in the scheduler's configuration for your own cluster); a batch that
 died twice is rerun one run per task, and a single run that died twice is
 yielded as ``KilledWorker``.  A worker that a signal reached removes its FMU
-folders and makes no new one (``_remove_fmus_on_signals``): the runs it had not
-finished then come back as :class:`HandedBack` and run again on another worker
-(at most :data:`MAX_HANDED_BACK` times each).  The local cluster's
+folders, makes no new one and takes no new task (``_remove_fmus_on_signals``: it
+retires from the cluster); the runs it had not finished come back as
+:class:`HandedBack` and run again on another worker, or on the fresh one its
+nanny starts (at most :data:`MAX_HANDED_BACK` times each).  The local cluster's
 workers also run without dask's statistical profiler (its hour of call-tree
 history grew a worker by ~15 KiB per short run); for your own workers set
 ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``.
@@ -189,7 +190,7 @@ def _probe_function():
     return fn
 
 
-def _remove_fmus_on_signals():
+def _remove_fmus_on_signals(worker=None):
     """In a worker process: on SIGTERM (the nanny's kill of a worker still busy with a run,
     a batch system's kill of the process group) and on SIGINT (Ctrl-C in the terminal
     reaches the whole process group, workers included) remove the FMU folders (extracted
@@ -201,7 +202,10 @@ def _remove_fmus_on_signals():
     worker's complaints about the scheduler that went first are silenced: headneck's one
     line says what happened).  A nanny kills (SIGKILL) a worker still busy after its close
     timeout, so atexit cannot be relied on.  The handler runs in the main thread (the
-    worker's event loop), never inside an FMU's code (runs use other threads)."""
+    worker's event loop), never inside an FMU's code (runs use other threads).  ``worker``
+    (the dask Worker of this process): it retires from the cluster (:func:`_retire`), so
+    that no new task starts here and the runs handed back (:class:`HandedBack`) go to the
+    other workers or to the fresh one its nanny starts."""
     import multiprocessing
     import signal
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -213,6 +217,8 @@ def _remove_fmus_on_signals():
             import logging
             from orchestrator.cosim import interrupts
             interrupts.remove_fmu_folders()
+            if worker is not None:
+                worker.loop.add_callback(_retire, worker)   # signal-safe (the loop's pipe)
             # the worker is ending: a run still under way that now fails to extract its
             # FMUs (interrupts.temp_folder), and the scheduler that went first, would only
             # print the worker's complaints beside headneck's one line
@@ -239,17 +245,27 @@ def _remove_fmus_on_signals():
 CLOSING_GRACE_S = 3.0       # s a nanny's worker that got SIGINT waits to be closed
 
 
+async def _retire(worker):
+    """On the worker's event loop: leave the cluster as dask's graceful close does (the
+    scheduler assigns it no new task and moves the ones queued here), and let its nanny
+    start a fresh worker (``restart=True``).  Pausing is not enough: the worker's memory
+    monitor resumes a paused worker within 0.1 s.  Errors are dropped: when the whole
+    cluster is closing (Ctrl-C in the terminal), the scheduler may already be gone."""
+    with contextlib.suppress(Exception):
+        await worker.close_gracefully(restart=True, reason="headneck: a signal reached it")
+
+
 def _end_unless_closed(seconds):
     """End this worker process (SIGTERM to itself: the handler above, then the process
-    ends) ``seconds`` from now unless it is closed before.  A SIGINT that reached a nanny's
+    ends) ``seconds`` from now, if it still runs then.  A SIGINT that reached a nanny's
     worker alone (``kill -INT PID``; Ctrl-C reaches its nanny and client too, which close
-    it at once) would leave it up, refusing every run: ended, its nanny starts a fresh one
-    and the scheduler moves its task."""
+    it within that time) would leave it up and paused for good: ended, its nanny starts a
+    fresh one and the scheduler moves its tasks (the fallback of :func:`_retire`, for a
+    worker whose close waits for a long run).  An interval timer (SIGALRM), not a thread:
+    starting a thread inside a signal handler can wait on a lock the interrupted code holds."""
     import signal
-    import threading
-    timer = threading.Timer(seconds, os.kill, (os.getpid(), signal.SIGTERM))
-    timer.daemon = True
-    timer.start()
+    signal.signal(signal.SIGALRM, lambda signum, frame: os.kill(os.getpid(), signal.SIGTERM))
+    signal.setitimer(signal.ITIMER_REAL, seconds)
 
 
 def _worker_plugin_class():
@@ -263,7 +279,7 @@ def _worker_plugin_class():
         name = "headneck-fmu-cleanup"
 
         def setup(self, worker):
-            _remove_fmus_on_signals()
+            _remove_fmus_on_signals(worker)
 
         def teardown(self, worker):
             # also called when the plugin is registered again (a second Engine on the same
@@ -359,8 +375,9 @@ def run_batch(fn, batch):
                     pickle.loads(pickle.dumps(err))
                 except Exception:           # noqa: BLE001
                     value = RuntimeError(f"{type(err).__name__}: {err}")
-        if interrupts.closing:          # its FMU folders went while it ran
-            value = _handed_back()
+        if interrupts.closing:          # its FMU folders went while it ran: not timed
+            out.append((i, _handed_back(), math.nan))
+            continue
         out.append((i, value, time.perf_counter() - t0))
     return out
 
@@ -521,18 +538,12 @@ class Engine:
         seq = itertools.count()
         handed_back = collections.Counter()
         again = collections.deque()             # runs handed back by closing workers
-        closing = set()                          # their addresses
         self.stats = {"runs": len(items), "tasks": 0, "largest_batch": 0, "most_in_flight": 0,
                       "handed_back": 0}
 
-        def submit(indices, avoid=()):
-            # runs a closing worker handed back: preferably on the others (a closing worker
-            # is idle, so the scheduler's first choice, until it has ended)
-            others = [w for w in self.client.scheduler_info()["workers"] if w not in avoid] \
-                if avoid else []
-            where = {"workers": others, "allow_other_workers": True} if others else {}
+        def submit(indices):
             fut = self.client.submit(run_batch, fn, [(i, items[i]) for i in indices], retries=1,
-                                     pure=False, key=f"{key}-{tag}-{next(seq)}", **where)
+                                     pure=False, key=f"{key}-{tag}-{next(seq)}")
             futures[fut.key] = (indices, fut)
             done.add(fut)
             self.stats["tasks"] += 1
@@ -540,18 +551,16 @@ class Engine:
             self.stats["most_in_flight"] = max(self.stats["most_in_flight"], len(futures))
 
         def top_up():
-            while len(futures) < limit and (again or singly or todo):
-                if again:
-                    submit([again.popleft() for _ in range(len(again))], avoid=closing)
-                    continue
+            while len(futures) < limit and (singly or again or todo):
                 if singly:
                     # one at a time, alone: a run that kills its worker must not take a
                     # finished, not yet gathered result of another task down with it
                     if not futures:
                         submit([singly.popleft()])
                     return
-                n = min(sizer.size(len(todo)), len(todo))
-                submit([todo.popleft() for _ in range(n)])
+                queue = again or todo           # runs handed back first
+                n = min(sizer.size(len(queue)), len(queue))
+                submit([queue.popleft() for _ in range(n)])
 
         top_up()
         try:
@@ -575,13 +584,13 @@ class Engine:
                     if isinstance(value, HandedBack):
                         handed_back[i] += 1
                         self.stats["handed_back"] += 1
-                        closing.add(value.worker)
                         if handed_back[i] <= MAX_HANDED_BACK:
                             again.append(i)
                             continue
                         value = EngineError(
                             f"run {i} was handed back {handed_back[i]} times by workers that "
-                            "were closing (a signal reached them); not run again")
+                            f"were closing (a signal reached them; the last {value.worker}); "
+                            "not run again")
                     rows.append((i, value))
                 sizer.record([s for _, _, s in out])
                 top_up()                         # the workers' next tasks before our rows
