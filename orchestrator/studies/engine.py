@@ -259,9 +259,9 @@ def _end_unless_closed(seconds):
     """End this worker process (SIGTERM to itself: the handler above, then the process
     ends) ``seconds`` from now, if it still runs then.  A SIGINT that reached a nanny's
     worker alone (``kill -INT PID``; Ctrl-C reaches its nanny and client too, which close
-    it within that time) would leave it up and paused for good: ended, its nanny starts a
-    fresh one and the scheduler moves its tasks (the fallback of :func:`_retire`, for a
-    worker whose close waits for a long run).  An interval timer (SIGALRM), not a thread:
+    it within that time) retires it (:func:`_retire`); this is the fallback for a worker
+    whose close still waits for a run under way: ended, its nanny starts a fresh one and
+    the scheduler moves its tasks.  An interval timer (SIGALRM), not a thread:
     starting a thread inside a signal handler can wait on a lock the interrupted code holds."""
     import signal
     signal.signal(signal.SIGALRM, lambda signum, frame: os.kill(os.getpid(), signal.SIGTERM))
