@@ -39,7 +39,7 @@ from orchestrator.cosim.stimuli import build_stimuli_fmu, with_stimuli_component
 
 README = """{title}: {description}
 
-An SSP 1.0 archive exported by headneck: the one-pivot neuromuscular head-neck model
+An SSP 1.0 archive exported by headneck: the {plant}neuromuscular head-neck model
 as FMI {fmi} co-simulation FMUs built with {builder}.
 {family}
 Contents
@@ -196,6 +196,16 @@ def readme(scn, base, variant, system, data, fmi=2):
                         f"pythonfmu {pythonfmu.__version__}")
 
 
+PLANT_KINDS = {"NeckPlant": "one-pivot", "HeadNeckPlant": "two-pivot"}   # FMU -> the model
+
+
+def _plant_kind(system):
+    """"one-pivot", "two-pivot" or, for a system of other FMUs, "" (from the FMUs' names)."""
+    kinds = {PLANT_KINDS[Path(c.source).stem] for c in system.components.values()
+             if Path(c.source).stem in PLANT_KINDS}
+    return " and ".join(sorted(kinds))
+
+
 def _readme_text(scn, base, variant, system, data, fmi, builder):
     """The README of an archive whose FMUs are FMI ``fmi`` ("2.0", "3.0") built by
     ``builder`` ("pythonfmu 0.7.0")."""
@@ -214,7 +224,8 @@ def _readme_text(scn, base, variant, system, data, fmi, builder):
               f"                           references): {', '.join(Path(e).name for e in data)}\n"
               if data else "")
     return README.format(title=scn.name, description=scn.description, family=family,
-                         fmi=fmi, builder=builder, components=", ".join(system.components),
+                         plant=f"{_plant_kind(system)} ".lstrip(), fmi=fmi, builder=builder,
+                         components=", ".join(system.components),
                          stop=scn.stop, step=scn.step, data=listed, parameter_set=PARAMETER_SET,
                          hosts=HOSTS.format(parameter_set=PARAMETER_SET),
                          platforms=platform_text(platforms(system), builder))

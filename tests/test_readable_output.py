@@ -169,3 +169,19 @@ def test_a_runs_iso_metric_names_its_part_and_window(capsys):
     text = capsys.readouterr().out
     assert "0.425   ISO/TS 18571 overall rating over data time 0-300 ms" in text
     assert "ISO/TS 18571 phase rating over data time 50-200 ms" in text
+
+
+@pytest.mark.parametrize("variant, plant", [("calibrated-passive", "one-pivot"),
+                                            ("two-pivot-passive", "two-pivot")])
+def test_archive_readme_names_the_plant_it_holds(fmus, tmp_path, variant, plant):
+    """The README's first sentence names the model of the FMUs inside (it said "one-pivot"
+    for a HeadNeckPlant archive too)."""
+    import zipfile
+    from orchestrator.export import export
+    ssp = tmp_path / "v.ssp"
+    export("validate_nbdl15", ssp, variant=variant)
+    with zipfile.ZipFile(ssp) as z:
+        text = z.read("README.txt").decode()
+        held = {n for n in z.namelist() if n.endswith("Plant.fmu")}
+    assert f"the {plant} neuromuscular head-neck model" in text, text[:400]
+    assert held == {"resources/" + ("NeckPlant.fmu" if plant == "one-pivot" else "HeadNeckPlant.fmu")}
