@@ -97,6 +97,23 @@ def test_animate_shows_its_progress_with_an_eta(fmus, tmp_path):
     assert (tmp_path / "a.gif").stat().st_size > 0
 
 
+def test_animate_refuses_mp4_without_ffmpeg_in_one_line(fmus, tmp_path):
+    """No ffmpeg on PATH: one line naming the option and the way out, exit 1, no file and no
+    matplotlib warning after it (the refusal came after the animation was made, and
+    matplotlib warned that it was deleted unsaved)."""
+    run = headneck("run", "step", "--stop", "0.05", "--out", str(tmp_path / "r"), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    empty = tmp_path / "no-ffmpeg"
+    empty.mkdir()
+    out = headneck("animate", str(tmp_path / "r"), "--out", str(tmp_path / "a.mp4"),
+                   cwd=tmp_path, env={"PATH": str(empty)})
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"headneck animate: --out {tmp_path / 'a.mp4'}: MP4 needs ffmpeg on PATH (not found); "
+        "write a .gif instead"], out.stderr
+    assert not (tmp_path / "a.mp4").exists()
+
+
 def _warm_kernels_without_loops(tmp_path):
     """A kernel cache folder holding what `headneck build` compiled (the slaves' kernels)
     but no compiled loop: an in-process run's first step compiles its loop."""

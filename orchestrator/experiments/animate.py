@@ -135,6 +135,10 @@ def animate(run_dir, out, fps=25, speed=0.1, start=None, stop=None):
     out = Path(out)
     if out.suffix not in (".gif", ".mp4"):
         raise HeadneckError(f"--out {out}: expected a file name ending in .gif or .mp4")
+    if out.suffix == ".mp4" and not animation.FFMpegWriter.isAvailable():
+        # before any figure or animation exists (one deleted unsaved makes matplotlib warn)
+        raise HeadneckError(f"--out {out}: MP4 needs ffmpeg on PATH (not found); "
+                            "write a .gif instead")
     cols, sidecar = read_run(run_dir)
     t = cols["time"]
     start = _default_start(sidecar, float(t[0])) if start is None else start
@@ -192,10 +196,6 @@ def animate(run_dir, out, fps=25, speed=0.1, start=None, stop=None):
     if out.suffix == ".gif":
         writer = animation.PillowWriter(fps=fps)
     else:
-        if not animation.FFMpegWriter.isAvailable():
-            plt.close(fig)
-            raise HeadneckError(f"--out {out}: MP4 needs ffmpeg on PATH (not found); "
-                                "write a .gif instead")
         writer = animation.FFMpegWriter(fps=fps)
     out.parent.mkdir(parents=True, exist_ok=True)
     # drawing a frame takes 0.1-0.5 s (a 100-frame GIF: up to a minute): count, rate, ETA
