@@ -119,13 +119,28 @@ def revision(text):
     return text
 
 
+_MADE = []      # output folders this command made, deepest first (see _remove_empty_made)
+
+
+def _remove_empty_made():
+    """Remove the output folders this command made and left empty (it failed before writing
+    a file: a refused value leaves no empty folder behind); folders holding anything stay."""
+    while _MADE:
+        try:
+            _MADE.pop(0).rmdir()
+        except OSError:
+            pass
+
+
 def _folder_problem(path):
     """Why ``path`` cannot be (made) a folder headneck writes into, or None.  A real
     write probes it: permissions, read-only mounts and /proc only show then."""
     if path.exists() and not path.is_dir():
         return "exists and is not a folder"
     try:
+        made = [p for p in (path, *path.parents) if not p.exists()]
         path.mkdir(parents=True, exist_ok=True)
+        _MADE.extend(made)
         with tempfile.TemporaryFile(dir=path):
             pass
     except OSError as err:
@@ -821,7 +836,16 @@ def call(argv):
     from orchestrator.cosim import interrupts
     interrupts.install()        # SIGINT/SIGTERM: never raised inside an FMU's code
     try:
+        return _call(argv, prefix)
+    finally:
+        _remove_empty_made()        # after a success every made folder holds its files
+
+
+def _call(argv, prefix):
+    from orchestrator.cosim import interrupts
+    try:
         main(argv)
+        _MADE.clear()
         return 0
     except SystemExit as err:            # argparse (code 0 or 2) and commands' own messages
         if isinstance(err.code, str):

@@ -172,3 +172,20 @@ def test_export_replaces_an_existing_archive(inputs, tmp_path):
     assert [p.name for p in tmp_path.iterdir() if p.name != "step.ssp"] == []   # no leftovers
     help_text = headneck(["export", "--help"], inputs, tmp_path).stdout
     assert "existing file is replaced" in " ".join(help_text.split())
+
+
+def test_a_refused_run_leaves_no_folder_it_made_and_keeps_one_it_was_given(inputs, tmp_path):
+    """A value refused at initialisation writes no file; the output folders the command made
+    for it (nested ones included) go too, while a folder that existed before stays."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    made = tmp_path / "new" / "deeper"
+    out = headneck(["run", "step", "--set", "plant.m_head=-5", "--out", str(made)], inputs, tmp)
+    assert out.returncode == 1 and "m_head = -5.0" in out.stderr, out.stderr
+    assert not (tmp_path / "new").exists()
+    given = tmp_path / "given"
+    given.mkdir()
+    out = headneck(["run", "step", "--set", "plant.m_head=-5", "--out", str(given)], inputs, tmp)
+    assert out.returncode == 1 and given.is_dir() and not any(given.iterdir())
+    ok = headneck(["run", "step", "--stop", "0.01", "--out", str(made)], inputs, tmp)
+    assert ok.returncode == 0 and (made / "results.csv").exists(), ok.stderr

@@ -130,7 +130,7 @@ def test_refused_run_writes_no_files_and_results_json_has_metrics(tmp_path):
     r = _cli(["run", "step", "--set", "plant.m_head=-5", "--stop", "0.01", "--mode", "inprocess",
               "--out", str(bad)], tmp_path)
     assert r.returncode == 1 and "m_head" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    assert sorted(p.name for p in bad.iterdir()) == []
+    assert not bad.exists()         # no file, and the folder the command made is gone too
     good = tmp_path / "good"
     r = _cli(["run", "step", "--stop", "0.3", "--mode", "inprocess", "--out", str(good)], tmp_path)
     assert r.returncode == 0, r.stderr
