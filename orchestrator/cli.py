@@ -835,6 +835,7 @@ def call(argv):
     prefix = f"headneck {command}".strip()
     from orchestrator.cosim import interrupts
     interrupts.install()        # SIGINT/SIGTERM: never raised inside an FMU's code
+    _MADE.clear()               # this command's folders only
     try:
         return _call(argv, prefix)
     finally:
