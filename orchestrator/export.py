@@ -22,11 +22,6 @@ from pathlib import Path
 import tempfile
 import zipfile
 
-try:
-    import tomllib
-except ModuleNotFoundError:          # Python 3.10
-    import tomli as tomllib
-
 from fmpy import read_model_description
 
 from orchestrator.cosim.components import FMI3_TYPES
@@ -36,6 +31,7 @@ from orchestrator.errors import HeadneckError
 from orchestrator.experiments.scenario import load, parameters_by_component
 from orchestrator.cosim.ssp import PARAMETER_SET, fmu_units, write_ssd
 from orchestrator.cosim.stimuli import build_stimuli_fmu, with_stimuli_component
+from orchestrator.tomlreader import tomllib
 
 README = """{title}: {description}
 

@@ -248,10 +248,7 @@ def test_a_family_without_variant_exports_its_base_and_says_so(fmus, tmp_path):
 
 def test_the_archive_scenario_is_the_concrete_variant():
     from orchestrator.export import archive_scenario, to_toml
-    try:
-        import tomllib
-    except ModuleNotFoundError:
-        import tomli as tomllib
+    from orchestrator.tomlreader import tomllib
     path = ROOT / "orchestrator" / "scenarios" / "fig3_4_gain.toml"
     d, files = archive_scenario(path, "K = 2000")
     assert tomllib.loads(to_toml(d)) == d and files == {}

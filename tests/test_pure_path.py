@@ -10,10 +10,7 @@ import re
 import subprocess
 import sys
 
-try:
-    import tomllib
-except ModuleNotFoundError:          # Python 3.10
-    import tomli as tomllib
+from orchestrator.tomlreader import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 

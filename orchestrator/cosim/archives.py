@@ -157,10 +157,7 @@ def _short(value, limit=80):
 def _scenario_tables(toml_file):
     """(what, relative path) of every file the scenario file ``toml_file`` names: csv
     stimuli, variants' parameter files, metrics' reference tables."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:          # Python 3.10
-        import tomli as tomllib
+    from orchestrator.tomlreader import tomllib
     try:
         with open(toml_file, "rb") as fh:
             d = tomllib.load(fh)

@@ -38,10 +38,16 @@ def holding_activation(scenario, variant, at=0.95, overrides=None, xtol=1e-7):
     ``at`` [s], by Brent's method over :data:`BRACKET`.  Raises ValueError naming the
     variant when no activation there holds it (the angle does not change sign)."""
     from scipy.optimize import brentq
-    lo, hi = (pre_pulse_angle(scenario, variant, a, at, overrides) for a in BRACKET)
+    angles = {}                 # activation -> angle: brentq asks for the bracket's ends too
+
+    def angle(a):
+        if a not in angles:
+            angles[a] = pre_pulse_angle(scenario, variant, a, at, overrides)
+        return angles[a]
+
+    lo, hi = (angle(a) for a in BRACKET)
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo * hi > 0:
         raise ValueError(f"{scenario} [{variant}]: no extensor activation in {BRACKET} holds the "
                          f"head upright at {at} s (angle {lo:.4g} rad at {BRACKET[0]}, "
                          f"{hi:.4g} rad at {BRACKET[1]})")
-    return brentq(lambda a: pre_pulse_angle(scenario, variant, a, at, overrides), *BRACKET,
-                  xtol=xtol)
+    return brentq(angle, *BRACKET, xtol=xtol)

@@ -81,16 +81,12 @@ import os
 from pathlib import Path
 import re
 
-try:
-    import tomllib
-except ModuleNotFoundError:          # Python 3.10
-    import tomli as tomllib
-
 import numpy as np
 
 from controller_src.stimuli_source import StimuliError, Table, column, merge, read_rows
 from orchestrator.experiments import metrics as _metrics
 from orchestrator.errors import LISTED, HeadneckError, listing, shown
+from orchestrator.tomlreader import tomllib
 from orchestrator.experiments.plotting import PANELS
 from orchestrator.experiments.smoothing import savgol_derivative
 from orchestrator.cosim.ssp import read_ssd

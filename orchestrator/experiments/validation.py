@@ -47,10 +47,7 @@ def fitted_on(variant):
     """The volunteer families (scenario names, ``validate_*``) whose data the shipped parameter
     file of ``variant`` was fitted to: those its calibration spec's objective or constraints
     run (SHIPPED_FILES); empty for a variant without a shipped file (e.g. ``thesis-active``)."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:          # Python 3.10
-        import tomli as tomllib
+    from orchestrator.tomlreader import tomllib
     spec = next((s for prefix, (_, s) in SHIPPED_FILES.items() if variant.startswith(prefix)), None)
     if spec is None:
         return frozenset()

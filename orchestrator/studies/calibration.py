@@ -285,10 +285,7 @@ def _objective(entry, where):
 
 def load_spec(path):
     """Read a calibration spec (ValueError naming the file and the bad entry)."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:          # Python 3.10
-        import tomli as tomllib
+    from orchestrator.tomlreader import tomllib
     path = Path(path)
     try:
         with open(path, "rb") as f:
